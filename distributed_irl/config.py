@@ -1,0 +1,302 @@
+"""Typed configuration tree, loaded from YAML with `key.sub=value` overrides.
+
+Every section is a frozen dataclass whose fields document themselves. `load_config` rejects
+unknown keys, wrong types and out-of-range values with a `ConfigError` naming the key and the
+file. Nothing here imports ray or torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range."""
+
+
+def _check(condition: bool, key: str, message: str) -> None:
+    if not condition:
+        raise ConfigError(f"{key}: {message}")
+
+
+@dataclass(frozen=True)
+class CleaningConfig:
+    """Rules that drop pedestrians from a scene, applied in this order; each rule's removals are counted."""
+
+    min_roi_fraction: float = 0.5
+    """roi: a track must spend at least this fraction of its frames inside the scene's region of interest."""
+    max_speed_mps: float = 2.5
+    """anomaly: tracks faster than this anywhere (m/s, frame to frame) are annotation errors."""
+    min_duration_s: float = 6.0
+    """too_short: tracks shorter than this (seconds) are dropped: too short to make an episode."""
+    collision_distance_m: float = 0.2
+    """collision: of two pedestrians closer than this (centre distance, metres) at one frame, the shorter track goes."""
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.min_roi_fraction <= 1, "data.cleaning.min_roi_fraction", "must be in [0, 1]")
+        _check(self.max_speed_mps > 0, "data.cleaning.max_speed_mps", "must be > 0")
+        _check(self.min_duration_s >= 0, "data.cleaning.min_duration_s", "must be >= 0")
+        _check(self.collision_distance_m >= 0, "data.cleaning.collision_distance_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """One scene: its .vsp files (concatenated in time), homography and region of interest."""
+
+    vsp_files: tuple[str, ...]
+    """Paths of the .vsp files relative to `data.ucy_dir`; several are concatenated in time."""
+    homography: str
+    """Path of the 3x3 image (row, col) -> metres matrix, relative to `data.ucy_dir`."""
+    image: str
+    """Reference frame of the scene (720x576 PNG), relative to `data.ucy_dir`."""
+    roi: tuple[float, float, float, float]
+    """Region of interest in metres: (x_min, y_min, x_max, y_max) in the homography's frame."""
+
+    def __post_init__(self) -> None:
+        _check(len(self.vsp_files) >= 1, "vsp_files", "needs at least one file")
+        _check(len(self.roi) == 4, "roi", "needs 4 numbers (x_min, y_min, x_max, y_max)")
+        _check(self.roi[0] < self.roi[2] and self.roi[1] < self.roi[3], "roi", "needs x_min < x_max and y_min < y_max")
+
+
+def _default_scenes() -> dict[str, SceneConfig]:
+    students_h = "homography/students_H_yamaguchi_rowcol_to_m.txt"
+    zara_h = "homography/zara_H_yamaguchi_rowcol_to_m.txt"
+    students_image = "scene/students_reference.png"
+    # Drops the far band of the campus image (top rows, where the perspective map stretches a
+    # pixel past 3.5 cm) and the frame's edges.
+    students_roi = (-5.0, -7.0, 6.0, 8.5)
+    return {
+        "students001": SceneConfig(("raw_vsp/students001.vsp",), students_h, students_image, students_roi),
+        "students003": SceneConfig(("raw_vsp/students003.vsp",), students_h, students_image, students_roi),
+        "zara": SceneConfig(
+            ("raw_vsp/crowds_zara01.vsp", "raw_vsp/crowds_zara02.vsp", "raw_vsp/crowds_zara03.vsp"),
+            zara_h,
+            "scene/zara01_bg.png",
+            (4.5, -5.0, 21.5, 2.0),  # the sidewalk; drops people crossing the road or entering shops
+        ),
+    }
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the UCY files are, how scenes are built and where the processed cache lives."""
+
+    ucy_dir: str = "data/ucy"
+    """Folder with the raw UCY files (relative paths are taken from the working directory)."""
+    cache_dir: str = "data/cache"
+    """Folder for the Parquet caches of processed scenes and expert demonstrations."""
+    fps: float = 25.0
+    """Video frame rate of the annotations; tracks are densified to every frame."""
+    cleaning: CleaningConfig = field(default_factory=CleaningConfig)
+    """Pedestrian cleaning rules."""
+    scenes: dict[str, SceneConfig] = field(default_factory=_default_scenes)
+    """Scenes by name."""
+
+    def __post_init__(self) -> None:
+        _check(self.fps > 0, "data.fps", "must be > 0")
+        _check(len(self.scenes) > 0, "data.scenes", "needs at least one scene")
+
+
+@dataclass(frozen=True)
+class FeaturesConfig:
+    """Constants of the 80-entry risk features (IMPLEMENTATION_NOTES §1.3-§1.4), in metres."""
+
+    inner_radius_m: float = 0.65
+    """Radius of the inner risk ring (the paper's 0.65 m)."""
+    outer_radius_m: float = 1.0
+    """Radius of the outer risk ring (the paper's 1.0 m); farther pedestrians are ignored."""
+    risk_threshold_m: float = 0.34
+    """tau_risk: a closing pedestrian whose miss distance is below this is high risk (1.4 * 0.2 m + one step)."""
+    intimate_radius_m: float = 0.34
+    """A pedestrian closer than this sets its sector's intimate-space bit."""
+    max_speed_mps: float = 1.5
+    """Top of the own-speed bins; speeds at or above it fall in the last bin."""
+    num_speed_bins: int = 6
+    """Number of equal-width own-speed bins over [0, max_speed_mps)."""
+    heading_error_edges_rad: tuple[float, float, float] = (math.pi / 8, math.pi / 4, 3 * math.pi / 4)
+    """Bin edges of the unsigned angle between the motion and the goal direction (4 bins)."""
+    heading_change_centres_deg: tuple[float, float, float, float, float] = (0.0, 20.0, 40.0, 60.0, 80.0)
+    """Centres of the heading-change bins (nearest centre wins; the last bin takes everything above)."""
+    miss_distance: Literal["tan", "sin"] = "tan"
+    """Miss distance |d| tan(phi) as in the authors' code, or the true closest approach |d| sin(phi)."""
+
+    def __post_init__(self) -> None:
+        _check(self.inner_radius_m > 0, "features.inner_radius_m", "must be > 0")
+        _check(self.outer_radius_m > self.inner_radius_m, "features.outer_radius_m", "must exceed inner_radius_m")
+        _check(self.risk_threshold_m > 0, "features.risk_threshold_m", "must be > 0")
+        _check(self.intimate_radius_m > 0, "features.intimate_radius_m", "must be > 0")
+        _check(self.max_speed_mps > 0, "features.max_speed_mps", "must be > 0")
+        _check(self.num_speed_bins >= 1, "features.num_speed_bins", "must be >= 1")
+        edges = self.heading_error_edges_rad
+        _check(
+            0 < edges[0] < edges[1] < edges[2] < math.pi,
+            "features.heading_error_edges_rad",
+            "must increase within (0, pi)",
+        )
+        centres = self.heading_change_centres_deg
+        _check(all(a < b for a, b in zip(centres, centres[1:])), "features.heading_change_centres_deg", "must increase")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """The whole configuration tree of a run."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    """UCY data pipeline."""
+    features: FeaturesConfig = field(default_factory=FeaturesConfig)
+    """Risk feature constants."""
+    seed: int = 0
+    """Root seed; every component derives its own from it."""
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _build(tp: Any, value: Any, key: str) -> Any:
+    """Convert a YAML value to type `tp`, raising ConfigError naming `key` on mismatch."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        _check(isinstance(value, dict), key or "<root>", f"expected a mapping, got {value!r}")
+        hints = typing.get_type_hints(tp)
+        names = {f.name for f in dataclasses.fields(tp) if f.init}
+        unknown = sorted(set(value) - names)
+        _check(
+            not unknown, f"{key}.{unknown[0]}" if key and unknown else (unknown[0] if unknown else key), "unknown key"
+        )
+        kwargs = {name: _build(hints[name], value[name], f"{key}.{name}" if key else name) for name in value}
+        try:
+            return tp(**kwargs)
+        except TypeError as exc:  # a required field is missing
+            raise ConfigError(f"{key or '<root>'}: {exc}") from None
+        except ConfigError as exc:
+            message = str(exc)
+            if key and not message.startswith(key):
+                message = f"{key}.{message}"
+            raise ConfigError(message) from None
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _build(inner[0], value, key)
+    if origin is Literal:
+        _check(value in args, key, f"must be one of {list(args)}, got {value!r}")
+        return value
+    if origin is tuple:
+        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_build(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        _check(len(value) == len(args), key, f"expected {len(args)} items, got {len(value)}")
+        return tuple(_build(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin is dict:
+        _check(isinstance(value, dict), key, f"expected a mapping, got {value!r}")
+        return {str(k): _build(args[1], v, f"{key}.{k}") for k, v in value.items()}
+    if tp is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        _check(ok and math.isfinite(value), key, f"expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        _check(isinstance(value, bool), key, f"expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported config type {_type_name(tp)}")
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.get(part)
+        if not isinstance(child, dict):
+            child = {}
+            node[part] = child
+        node = child
+    node[parts[-1]] = value
+
+
+def config_to_dict(cfg: Any) -> Any:
+    """Plain-Python (YAML-safe) form of a config tree: tuples become lists."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: config_to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, dict):
+        return {k: config_to_dict(v) for k, v in cfg.items()}
+    if isinstance(cfg, (list, tuple)):
+        return [config_to_dict(v) for v in cfg]
+    return cfg
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    try:
+        tree = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{where}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping")
+    # `defaults: other.yaml` lets a preset extend another file (paths relative to this one).
+    parent = tree.pop("defaults", None)
+    if parent is not None:
+        tree = _merge(_read_yaml(path.parent / str(parent)), tree)
+    return tree
+
+
+def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
+    """Load an `ExperimentConfig` from a YAML file plus `key.sub=value` overrides.
+
+    Values not given keep the dataclass defaults. Raises ConfigError naming the key and file.
+    """
+    tree: dict[str, Any] = {}
+    source = "<defaults>"
+    if path is not None:
+        source = str(path)
+        tree = _read_yaml(Path(path))
+    defaults = config_to_dict(ExperimentConfig())
+    tree = _merge(defaults, tree)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r}: expected key=value")
+        dotted, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw) if raw else ""
+        except yaml.YAMLError:
+            value = raw
+        _set_dotted(tree, dotted.strip(), value)
+        source = f"{source} (with overrides)" if "overrides" not in source else source
+    try:
+        return _build(ExperimentConfig, tree, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def save_config(cfg: ExperimentConfig, path: str | Path) -> None:
+    """Write the resolved config as YAML that `load_config` reads back unchanged."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

@@ -1,0 +1,231 @@
+"""Processed scenes: cleaned metric pedestrian tracks, cached as Parquet keyed by input hashes.
+
+A `Scene` holds every kept pedestrian's dense track twice over: pedestrian-major (a whole track
+is one slice, for ground truth and demonstrations) and frame-major (everyone present at a frame
+is one slice, for the crowd simulator).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from distributed_irl.config import DataConfig, SceneConfig, config_to_dict
+from distributed_irl.data.tracks import (
+    CLEANING_RULES,
+    Track,
+    clean_tracks,
+    densify,
+    load_homography,
+    pixels_to_metres,
+    speeds_mps,
+)
+from distributed_irl.data.vsp import parse_vsp
+
+PIPELINE_VERSION = 1
+"""Bump when the processing changes, so stale caches are rebuilt."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Cleaned pedestrian tracks of one scene, in metres, one sample per video frame.
+
+    Pedestrians are indexed 0..P-1 in this scene (`pedestrian_ids` keeps the 1-based index of
+    the spline in the concatenated .vsp files, distinct across zara01-03).
+    """
+
+    name: str
+    fps: float
+    num_frames: int
+    pedestrian_ids: np.ndarray
+    """(P,) int64."""
+    sources: tuple[str, ...]
+    """(P,) the .vsp subset of each pedestrian."""
+    track_offsets: np.ndarray
+    """(P+1,) int64: pedestrian p's samples are rows track_offsets[p]:track_offsets[p+1]."""
+    start_frames: np.ndarray
+    """(P,) int64 first frame of each pedestrian."""
+    positions: np.ndarray
+    """(S, 2) float64 metres, pedestrian-major."""
+    velocities: np.ndarray
+    """(S, 2) float64 m/s, pedestrian-major (central differences)."""
+    frame_offsets: np.ndarray
+    """(num_frames+1,) int64: the samples present at frame f are frame_order[frame_offsets[f]:frame_offsets[f+1]]."""
+    frame_order: np.ndarray
+    """(S,) int64 sample rows sorted by frame."""
+    sample_pedestrian: np.ndarray
+    """(S,) int64 the pedestrian index of each sample row."""
+    homography: np.ndarray
+    """(3, 3) image (row, col) -> metres matrix used."""
+    stats: dict[str, object]
+    """What `data info` prints: raw and kept counts, removals per rule, frames, duration, speeds."""
+
+    @property
+    def num_pedestrians(self) -> int:
+        return len(self.pedestrian_ids)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fps
+
+    def track(self, pedestrian: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frames (T,), positions (T, 2), velocities (T, 2)) of one pedestrian."""
+        lo, hi = self.track_offsets[pedestrian], self.track_offsets[pedestrian + 1]
+        frames = self.start_frames[pedestrian] + np.arange(hi - lo)
+        return frames, self.positions[lo:hi], self.velocities[lo:hi]
+
+    def track_length(self, pedestrian: int) -> int:
+        return int(self.track_offsets[pedestrian + 1] - self.track_offsets[pedestrian])
+
+
+def _read_tracks(scene_cfg: SceneConfig, data_cfg: DataConfig, homography: np.ndarray) -> list[Track]:
+    """Parse, densify and convert every spline; files after the first are shifted in time."""
+    tracks: list[Track] = []
+    offset = 0
+    for rel in scene_cfg.vsp_files:
+        path = Path(data_cfg.ucy_dir) / rel
+        vsp = parse_vsp(path)
+        last = 0
+        for index, spline in enumerate(vsp.splines, start=1):
+            frames, xy = densify(spline)
+            tracks.append(Track(Path(rel).stem, index, frames + offset, pixels_to_metres(xy, homography)))
+            last = max(last, int(frames[-1]))
+        offset += last + 1
+    return tracks
+
+
+def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
+    digest = hashlib.sha256()
+    digest.update(
+        json.dumps(
+            [PIPELINE_VERSION, name, config_to_dict(scene_cfg), config_to_dict(data_cfg.cleaning), data_cfg.fps]
+        ).encode()
+    )
+    for rel in (*scene_cfg.vsp_files, scene_cfg.homography):
+        path = Path(data_cfg.ucy_dir) / rel
+        try:
+            digest.update(path.read_bytes())
+        except OSError as exc:
+            raise FileNotFoundError(f"{path}: cannot read input of scene {name!r} ({exc.strerror})") from None
+    return digest.hexdigest()[:16]
+
+
+def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.Table:
+    homography = load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography)
+    tracks = _read_tracks(scene_cfg, data_cfg, homography)
+    kept, removed = clean_tracks(tracks, scene_cfg.roi, data_cfg.cleaning, data_cfg.fps)
+    columns: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("pedestrian_index", "pedestrian_id", "frame", "x", "y", "vx", "vy")
+    }
+    sources = []
+    all_speeds = []
+    for p, i in enumerate(kept):
+        track = tracks[i]
+        velocity = np.gradient(track.xy, axis=0) * data_cfg.fps
+        n = len(track.frames)
+        columns["pedestrian_index"].append(np.full(n, p))
+        columns["pedestrian_id"].append(np.full(n, i + 1))
+        columns["frame"].append(track.frames)
+        columns["x"].append(track.xy[:, 0])
+        columns["y"].append(track.xy[:, 1])
+        columns["vx"].append(velocity[:, 0])
+        columns["vy"].append(velocity[:, 1])
+        sources.extend([track.source] * n)
+        all_speeds.append(speeds_mps(track, data_cfg.fps))
+    speeds = np.concatenate(all_speeds) if all_speeds else np.zeros(0)
+    num_frames = max((int(t.frames[-1]) for t in tracks), default=-1) + 1
+    stats = {
+        "scene": name,
+        "raw_pedestrians": len(tracks),
+        "removed": removed,
+        "kept_pedestrians": len(kept),
+        "num_frames": num_frames,
+        "duration_s": round(num_frames / data_cfg.fps, 2),
+        "mean_speed_mps": round(float(speeds.mean()), 3) if len(speeds) else 0.0,
+        "mean_walking_speed_mps": round(float(speeds[speeds > 0.5].mean()), 3) if np.any(speeds > 0.5) else 0.0,
+        "homography": scene_cfg.homography,
+    }
+    arrays = {k: np.concatenate(v) if v else np.zeros(0) for k, v in columns.items()}
+    table = pa.table(
+        {
+            "pedestrian_index": pa.array(arrays["pedestrian_index"], pa.int32()),
+            "pedestrian_id": pa.array(arrays["pedestrian_id"], pa.int32()),
+            "source": pa.array(sources, pa.string()).dictionary_encode(),
+            "frame": pa.array(arrays["frame"], pa.int32()),
+            **{k: pa.array(arrays[k], pa.float64()) for k in ("x", "y", "vx", "vy")},
+        }
+    )
+    metadata = {b"stats": json.dumps(stats).encode(), b"homography": json.dumps(homography.tolist()).encode()}
+    return table.replace_schema_metadata(metadata)
+
+
+def _table_to_scene(name: str, table: pa.Table, fps: float) -> Scene:
+    meta = table.schema.metadata
+    stats = json.loads(meta[b"stats"])
+    homography = np.array(json.loads(meta[b"homography"]))
+    ped = table.column("pedestrian_index").to_numpy().astype(np.int64)
+    frame = table.column("frame").to_numpy().astype(np.int64)
+    positions = np.column_stack([table.column("x").to_numpy(), table.column("y").to_numpy()])
+    velocities = np.column_stack([table.column("vx").to_numpy(), table.column("vy").to_numpy()])
+    num_peds = int(stats["kept_pedestrians"])
+    counts = np.bincount(ped, minlength=num_peds)
+    track_offsets = np.concatenate([[0], np.cumsum(counts)])
+    starts = frame[track_offsets[:-1]] if num_peds else np.zeros(0, np.int64)
+    num_frames = int(stats["num_frames"])
+    order = np.argsort(frame, kind="stable")
+    frame_offsets = np.concatenate([[0], np.cumsum(np.bincount(frame, minlength=num_frames))])
+    ids = table.column("pedestrian_id").to_numpy()[track_offsets[:-1]] if num_peds else np.zeros(0)
+    sources = tuple(str(v) for v in table.column("source").take(pa.array(track_offsets[:-1])).to_pylist())
+    return Scene(
+        name=name,
+        fps=fps,
+        num_frames=num_frames,
+        pedestrian_ids=ids.astype(np.int64),
+        sources=sources,
+        track_offsets=track_offsets,
+        start_frames=starts,
+        positions=positions,
+        velocities=velocities,
+        frame_offsets=frame_offsets,
+        frame_order=order,
+        sample_pedestrian=ped,
+        homography=homography,
+        stats=stats,
+    )
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> None:
+    """Write a Parquet file through a temporary file and a rename, so readers never see half of it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def scene_cache_path(name: str, data_cfg: DataConfig) -> Path:
+    """Where the processed scene lives; the name carries the hash of its inputs and config."""
+    if name not in data_cfg.scenes:
+        raise KeyError(f"unknown scene {name!r}; configured scenes: {', '.join(sorted(data_cfg.scenes))}")
+    key = _scene_key(name, data_cfg.scenes[name], data_cfg)
+    return Path(data_cfg.cache_dir) / "scenes" / f"{name}-{key}.parquet"
+
+
+def load_scene(name: str, data_cfg: DataConfig) -> Scene:
+    """Load a processed scene from the cache, building (and caching) it first if needed."""
+    path = scene_cache_path(name, data_cfg)
+    if not path.exists():
+        write_parquet_atomic(_build_table(name, data_cfg.scenes[name], data_cfg), path)
+    return _table_to_scene(name, pq.read_table(path), data_cfg.fps)

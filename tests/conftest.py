@@ -1,0 +1,30 @@
+"""Shared fixtures: a seeded generator, single-threaded torch, and scenes cached once per session."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from distributed_irl.config import DataConfig, ExperimentConfig, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def data_cfg(tmp_path_factory: pytest.TempPathFactory) -> DataConfig:
+    """The real UCY data with a cache private to this test session."""
+    cfg = load_config(REPO / "configs" / "base.yaml").data
+    return dataclasses.replace(cfg, ucy_dir=str(REPO / "data" / "ucy"), cache_dir=str(tmp_path_factory.mktemp("cache")))
+
+
+@pytest.fixture(scope="session")
+def experiment_cfg(data_cfg: DataConfig) -> ExperimentConfig:
+    return dataclasses.replace(load_config(REPO / "configs" / "base.yaml"), data=data_cfg)
