@@ -93,6 +93,81 @@ def cmd_data_info(args: argparse.Namespace) -> None:
     _print(stats, args.json, _scene_table)
 
 
+def cmd_data_demos(args: argparse.Namespace) -> None:
+    from distributed_irl.data.demos import demos_cache_path, load_demos
+
+    cfg = _config(args)
+    rows = []
+    for name in _scene_names(cfg, args.scene):
+        demos = load_demos(name, cfg.data, cfg.env, cfg.features)
+        lengths = demos.episode_offsets[1:] - demos.episode_offsets[:-1]
+        rows.append(
+            {
+                "scene": name,
+                "episodes": demos.num_episodes,
+                "states": len(demos.features),
+                "mean_length_steps": round(float(lengths.mean()), 1) if len(lengths) else 0.0,
+                "path": str(demos_cache_path(name, cfg.data, cfg.env, cfg.features)),
+            }
+        )
+
+    def text(items: list[dict[str, Any]]) -> str:
+        return "\n".join(
+            f"{r['scene']}: {r['episodes']} expert episodes, {r['states']} states "
+            f"(mean {r['mean_length_steps']} steps) -> {r['path']}"
+            for r in items
+        )
+
+    _print(rows, args.json, text)
+
+
+# --------------------------------------------------------------------------- env
+
+
+def cmd_render(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from distributed_irl.data.scenes import load_scene
+    from distributed_irl.envs.crowd_nav import CrowdNavEnv
+    from distributed_irl.envs.render import write_video
+
+    cfg = _config(args)
+    (scene_name,) = _scene_names(cfg, [args.scene])
+    env = CrowdNavEnv(load_scene(scene_name, cfg.data), cfg.env, cfg.features, render_mode="rgb_array")
+    if not 0 <= args.pedestrian < env.num_pedestrians:
+        raise CommandError(
+            f"--pedestrian {args.pedestrian} is not in [0, {env.num_pedestrians}) for scene {scene_name}"
+        )
+    env.reset(options={"pedestrian": args.pedestrian})
+    frames = [env.render()]
+    info: dict[str, Any] = {}
+    with tqdm(total=cfg.env.max_steps, desc="render", unit="step", disable=args.json) as bar:
+        while True:
+            _, _, terminated, truncated, info = env.step(env.ground_truth_action())
+            frames.append(env.render())
+            bar.update()
+            if terminated or truncated:
+                break
+    path = write_video(frames, args.out, fps=env.metadata["render_fps"])
+    result = {
+        "out": str(path),
+        "scene": scene_name,
+        "pedestrian": args.pedestrian,
+        "policy": "ground_truth",
+        "steps": info["step"],
+        "reached_goal": bool(terminated),
+        "num_collisions": info["num_collisions"],
+    }
+    _print(result, args.json, lambda r: f"wrote {r['out']} ({r['steps']} steps, reached goal: {r['reached_goal']})")
+
+
+def cmd_bench_env(args: argparse.Namespace) -> None:
+    from distributed_irl.bench import bench_env
+
+    result = bench_env(_config(args), num_envs=args.num_envs, seconds=args.seconds)
+    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -110,6 +185,29 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--json", action="store_true", help="print JSON instead of a table")
         _add_config_args(sub)
         sub.set_defaults(func=func)
+    demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
+    demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
+    demos.add_argument("--json", action="store_true", help="print JSON")
+    _add_config_args(demos)
+    demos.set_defaults(func=cmd_data_demos)
+
+    render = commands.add_parser("render", help="write a video of one episode (MP4 or GIF)")
+    render.add_argument("--scene", required=True, help="scene name")
+    render.add_argument("--pedestrian", type=int, required=True, help="index of the replaced pedestrian")
+    render.add_argument("--out", required=True, help="output file, .mp4 or .gif")
+    render.add_argument("--json", action="store_true", help="print JSON")
+    _add_config_args(render)
+    render.set_defaults(func=cmd_render)
+
+    bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
+        dest="bench_command", required=True, metavar="SUBCOMMAND"
+    )
+    bench_env = bench.add_parser("env", help="env steps per second on one core, one env and a vector")
+    bench_env.add_argument("--num-envs", type=int, default=64, help="vector size (default 64)")
+    bench_env.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    bench_env.add_argument("--json", action="store_true", help="print JSON")
+    _add_config_args(bench_env)
+    bench_env.set_defaults(func=cmd_bench_env)
     return parser
 
 

@@ -105,6 +105,53 @@ class DataConfig:
         _check(len(self.scenes) > 0, "data.scenes", "needs at least one scene")
 
 
+def _check_scene_names(cfg: ExperimentConfig) -> None:
+    _check(cfg.env.scene in cfg.data.scenes, "env.scene", f"unknown scene {cfg.env.scene!r}; data.scenes has {sorted(cfg.data.scenes)}")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The paper's hand-crafted reward (Eq. 1-3), returned by the env for the SAC baseline."""
+
+    approach_weight: float = 0.1
+    """R_approach = approach_weight * (displacement . unit vector to the goal), metres."""
+    goal_reward: float = 1.0
+    """R_G when the agent is within the goal radius."""
+    collision_reward: float = -1.0
+    """R_col when the nearest pedestrian is closer than one diameter (2 r_ped)."""
+    near_weight: float = 0.01
+    """Scale of the near-miss term, active while the nearest pedestrian is within 2 diameters (4 r_ped)."""
+    monotone_near_penalty: bool = False
+    """False: the literal -near_weight * d_min of the paper (larger when farther); True: -near_weight * (4 r_ped - d_min)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Crowd navigation environment: one pedestrian of a scene is replaced by the agent."""
+
+    scene: str = "students001"
+    """Scene the env replays (a key of data.scenes)."""
+    max_speed_mps: float = 1.5
+    """Action 0 in [-1, 1] maps linearly to a target forward speed in [0, max_speed_mps]."""
+    max_heading_rate_rad_s: float = 1.5 * math.pi
+    """Action 1 in [-1, 1] maps to a heading rate in [-max, max] rad/s."""
+    goal_radius_m: float = 0.1
+    """The episode terminates when the agent is this close to the goal."""
+    max_steps: int = 1000
+    """The episode is truncated after this many steps (40 s at 25 fps)."""
+    pedestrian_diameter_m: float = 0.2
+    """Pedestrians and the agent are discs of this diameter; centres closer than it collide."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Hand-crafted reward of the SAC baseline."""
+
+    def __post_init__(self) -> None:
+        _check(self.max_speed_mps > 0, "env.max_speed_mps", "must be > 0")
+        _check(self.max_heading_rate_rad_s > 0, "env.max_heading_rate_rad_s", "must be > 0")
+        _check(self.goal_radius_m > 0, "env.goal_radius_m", "must be > 0")
+        _check(self.max_steps >= 1, "env.max_steps", "must be >= 1")
+        _check(self.pedestrian_diameter_m > 0, "env.pedestrian_diameter_m", "must be > 0")
+
+
 @dataclass(frozen=True)
 class FeaturesConfig:
     """Constants of the 80-entry risk features (IMPLEMENTATION_NOTES §1.3-§1.4), in metres."""
@@ -151,10 +198,15 @@ class ExperimentConfig:
 
     data: DataConfig = field(default_factory=DataConfig)
     """UCY data pipeline."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Crowd navigation environment."""
     features: FeaturesConfig = field(default_factory=FeaturesConfig)
     """Risk feature constants."""
     seed: int = 0
     """Root seed; every component derives its own from it."""
+
+    def __post_init__(self) -> None:
+        _check_scene_names(self)
 
 
 # --------------------------------------------------------------------------- loading

@@ -30,7 +30,7 @@ from distributed_irl.data.tracks import (
 )
 from distributed_irl.data.vsp import parse_vsp
 
-PIPELINE_VERSION = 1
+PIPELINE_VERSION = 2
 """Bump when the processing changes, so stale caches are rebuilt."""
 
 
@@ -63,8 +63,12 @@ class Scene:
     """(S,) int64 sample rows sorted by frame."""
     sample_pedestrian: np.ndarray
     """(S,) int64 the pedestrian index of each sample row."""
+    data_end_frames: np.ndarray
+    """(P,) int64 last frame of the .vsp file each pedestrian comes from (the scene's data ends there for it)."""
     homography: np.ndarray
     """(3, 3) image (row, col) -> metres matrix used."""
+    image_path: str
+    """The scene's reference frame (720x576), for rendering."""
     stats: dict[str, object]
     """What `data info` prints: raw and kept counts, removals per rule, frames, duration, speeds."""
 
@@ -86,9 +90,15 @@ class Scene:
         return int(self.track_offsets[pedestrian + 1] - self.track_offsets[pedestrian])
 
 
-def _read_tracks(scene_cfg: SceneConfig, data_cfg: DataConfig, homography: np.ndarray) -> list[Track]:
-    """Parse, densify and convert every spline; files after the first are shifted in time."""
+def _read_tracks(
+    scene_cfg: SceneConfig, data_cfg: DataConfig, homography: np.ndarray
+) -> tuple[list[Track], dict[str, list[int]]]:
+    """Parse, densify and convert every spline; files after the first are shifted in time.
+
+    Returns the tracks and, per .vsp file, its [first, last] frame in the concatenated scene.
+    """
     tracks: list[Track] = []
+    segments: dict[str, list[int]] = {}
     offset = 0
     for rel in scene_cfg.vsp_files:
         path = Path(data_cfg.ucy_dir) / rel
@@ -98,8 +108,9 @@ def _read_tracks(scene_cfg: SceneConfig, data_cfg: DataConfig, homography: np.nd
             frames, xy = densify(spline)
             tracks.append(Track(Path(rel).stem, index, frames + offset, pixels_to_metres(xy, homography)))
             last = max(last, int(frames[-1]))
+        segments[Path(rel).stem] = [offset, offset + last]
         offset += last + 1
-    return tracks
+    return tracks, segments
 
 
 def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
@@ -120,7 +131,7 @@ def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
 
 def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.Table:
     homography = load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography)
-    tracks = _read_tracks(scene_cfg, data_cfg, homography)
+    tracks, segments = _read_tracks(scene_cfg, data_cfg, homography)
     kept, removed = clean_tracks(tracks, scene_cfg.roi, data_cfg.cleaning, data_cfg.fps)
     columns: dict[str, list[np.ndarray]] = {
         k: [] for k in ("pedestrian_index", "pedestrian_id", "frame", "x", "y", "vx", "vy")
@@ -152,6 +163,7 @@ def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.
         "mean_speed_mps": round(float(speeds.mean()), 3) if len(speeds) else 0.0,
         "mean_walking_speed_mps": round(float(speeds[speeds > 0.5].mean()), 3) if np.any(speeds > 0.5) else 0.0,
         "homography": scene_cfg.homography,
+        "segments": segments,
     }
     arrays = {k: np.concatenate(v) if v else np.zeros(0) for k, v in columns.items()}
     table = pa.table(
@@ -167,7 +179,7 @@ def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.
     return table.replace_schema_metadata(metadata)
 
 
-def _table_to_scene(name: str, table: pa.Table, fps: float) -> Scene:
+def _table_to_scene(name: str, table: pa.Table, fps: float, image_path: str) -> Scene:
     meta = table.schema.metadata
     stats = json.loads(meta[b"stats"])
     homography = np.array(json.loads(meta[b"homography"]))
@@ -184,6 +196,8 @@ def _table_to_scene(name: str, table: pa.Table, fps: float) -> Scene:
     frame_offsets = np.concatenate([[0], np.cumsum(np.bincount(frame, minlength=num_frames))])
     ids = table.column("pedestrian_id").to_numpy()[track_offsets[:-1]] if num_peds else np.zeros(0)
     sources = tuple(str(v) for v in table.column("source").take(pa.array(track_offsets[:-1])).to_pylist())
+    segments = stats["segments"]
+    data_end = np.array([segments[src][1] for src in sources], dtype=np.int64)
     return Scene(
         name=name,
         fps=fps,
@@ -197,7 +211,9 @@ def _table_to_scene(name: str, table: pa.Table, fps: float) -> Scene:
         frame_offsets=frame_offsets,
         frame_order=order,
         sample_pedestrian=ped,
+        data_end_frames=data_end,
         homography=homography,
+        image_path=image_path,
         stats=stats,
     )
 
@@ -228,4 +244,5 @@ def load_scene(name: str, data_cfg: DataConfig) -> Scene:
     path = scene_cache_path(name, data_cfg)
     if not path.exists():
         write_parquet_atomic(_build_table(name, data_cfg.scenes[name], data_cfg), path)
-    return _table_to_scene(name, pq.read_table(path), data_cfg.fps)
+    image = str(Path(data_cfg.ucy_dir) / data_cfg.scenes[name].image)
+    return _table_to_scene(name, pq.read_table(path), data_cfg.fps, image)

@@ -110,18 +110,26 @@ _HEADING_CHANGE = 13
 _RISK = 18
 _INTIMATE = 66
 _SPEED = 74
+_NUM_SECTORS = 16
 
 _EPS_M = 1e-9
-"""Displacements, goal vectors and distances shorter than this (metres) count as zero."""
-_EPS_SQ = _EPS_M * _EPS_M
-_EPS_VEL_SQ = 1e-18
-"""Relative velocities with squared norm below this ((m/s)^2) count as zero (high risk)."""
+"""Displacements and goal vectors shorter than this (metres) count as zero."""
+_EPS_DEGENERATE = 1e-12
+"""|u| |d| (m^2/s) at or below this counts as zero relative velocity or zero distance (high risk)."""
 
-# Direction index from a 3-bit code of a vector w rotated by (pi/8 - heading):
-# 4 * (y' < 0) + 2 * (x' < 0) + (|y'| > |x'|). After the pi/8 rotation the 45-degree sectors
-# centred on the 8 directions become the 8 octants [m pi/4, (m+1) pi/4), m = 0 (forward) ...
-# 7, counter-clockwise, and direction index = (1 - m) mod 8.
-_OCTANT_TO_DIRECTION = np.array([1, 0, 6, 7, 2, 3, 5, 4], dtype=np.intp)
+# Sector look-up. A vector w is rotated by (pi/8 - heading), so the 45-degree sectors centred on
+# the 8 directions become the octants [m pi/4, (m+1) pi/4), m = 0 (forward), 1, ... 7 (CCW), and
+# direction index = (1 - m) mod 8. With a = arctan2 of the rotated vector in [-pi, pi],
+# j = int(a * 4/pi + 8) lies in 4..12 and m = j mod 8, so a 17-entry table maps j to the index.
+_DIRECTION_OF_J = np.array([(1 - j) % 8 for j in range(17)], dtype=np.intp)
+_GOAL_COLUMN_OF_J = _GOAL_DIRECTION + _DIRECTION_OF_J
+_RISK_COLUMN_OF_J = _RISK + 3 * _DIRECTION_OF_J
+_INTIMATE_COLUMN_OF_J = _INTIMATE + _DIRECTION_OF_J
+_FOUR_OVER_PI = 4.0 / math.pi
+_SNAPPED_ROTATION = np.exp(1j * (math.pi / 8.0 - np.arange(8) * (math.pi / 4.0)))
+"""exp(i (pi/8 - k pi/4)): the octant rotation for a heading snapped to k * 45 degrees."""
+_SECTOR_ROTATION = complex(np.exp(1j * 9.0 * math.pi / 8.0))
+"""exp(i 9pi/8): times exp(-i h), it rotates p_agent - p_ped by (pi/8 - h + pi), i.e. -d by (pi/8 - h)."""
 
 
 def feature_dim(cfg: FeaturesConfig) -> int:
@@ -152,48 +160,66 @@ def feature_names(cfg: FeaturesConfig) -> tuple[str, ...]:
 
 class _Constants(NamedTuple):
     dim: int
-    neg_cos_error_edges: np.ndarray  # (3,) increasing: -cos(edge)
-    change_midpoints_rad: np.ndarray  # (4,) midpoints between heading-change centres
-    speed_width: float
-    last_speed_bin: int
-    inner_sq: float
-    outer_sq: float
-    intimate_sq: float
-    tau_sq: float
+    error_edges_rad: np.ndarray  # (3,) heading-error bin edges
+    cos_change_midpoints: np.ndarray  # (C-1,) ascending cos of the midpoints between heading-change centres
+    last_change_bin: int
+    speed_edges_mps: np.ndarray  # (S-1,) inner edges of the speed bins
+    inner: float
+    outer: float
+    intimate: float
+    tau: float
     use_sin: bool
 
 
 @functools.lru_cache(maxsize=32)
 def _constants(cfg: FeaturesConfig) -> _Constants:
     centres = np.radians(np.asarray(cfg.heading_change_centres_deg, dtype=np.float64))
+    midpoints = 0.5 * (centres[1:] + centres[:-1])
+    if not (0.0 <= centres[0] and midpoints[-1] <= math.pi):
+        # The bins are found by comparing cosines, which is only monotonic on [0, pi].
+        raise ValueError(f"heading_change_centres_deg must lie in [0, 180]: {cfg.heading_change_centres_deg}")
     return _Constants(
         dim=feature_dim(cfg),
-        neg_cos_error_edges=-np.cos(np.asarray(cfg.heading_error_edges_rad, dtype=np.float64)),
-        change_midpoints_rad=0.5 * (centres[1:] + centres[:-1]),
-        speed_width=cfg.max_speed_mps / cfg.num_speed_bins,
-        last_speed_bin=cfg.num_speed_bins - 1,
-        inner_sq=cfg.inner_radius_m**2,
-        outer_sq=cfg.outer_radius_m**2,
-        intimate_sq=cfg.intimate_radius_m**2,
-        tau_sq=cfg.risk_threshold_m**2,
+        error_edges_rad=np.asarray(cfg.heading_error_edges_rad, dtype=np.float64),
+        cos_change_midpoints=np.cos(midpoints)[::-1].copy(),
+        last_change_bin=len(centres) - 1,
+        speed_edges_mps=np.arange(1, cfg.num_speed_bins) * (cfg.max_speed_mps / cfg.num_speed_bins),
+        inner=cfg.inner_radius_m,
+        outer=cfg.outer_radius_m,
+        intimate=cfg.intimate_radius_m,
+        tau=cfg.risk_threshold_m,
         use_sin=cfg.miss_distance == "sin",
     )
 
 
-def _direction_index(x: np.ndarray, y: np.ndarray, cos_b: np.ndarray | float, sin_b: np.ndarray | float) -> np.ndarray:
-    """Nearest of the 8 agent-frame directions for world vectors (x, y).
+@functools.lru_cache(maxsize=64)
+def _offsets(num_envs: int, dim: int, last_change_bin: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) flat start of each row, and (4, B) flat offsets of the one-hot agent blocks.
 
-    Args:
-        x, y: (...) world-frame vector components.
-        cos_b, sin_b: broadcastable to (...): cos and sin of (pi/8 - heading).
-
-    Returns:
-        (...) intp direction index in 0..7 (0 forward-left ... 7 left). A zero vector gives 1.
+    The heading-change offset points at the block's LAST column because that bin is found
+    counting down (see `risk_features`).
     """
-    rx = x * cos_b - y * sin_b
-    ry = x * sin_b + y * cos_b
-    code = (ry < 0) * 4 + (rx < 0) * 2 + (np.abs(ry) > np.abs(rx))
-    return _OCTANT_TO_DIRECTION[code]
+    row_start = np.arange(0, num_envs * dim, dim, dtype=np.intp)
+    blocks = np.array([_HEADING_ERROR, 0, _HEADING_CHANGE + last_change_bin, _SPEED], dtype=np.intp)
+    block_start = blocks[:, None] + row_start
+    row_start.flags.writeable = False
+    block_start.flags.writeable = False
+    return row_start, block_start
+
+
+def _as_complex(points: np.ndarray) -> np.ndarray:
+    """(..., 2) float -> (...) complex128 x + iy, a view when `points` is C-contiguous float64."""
+    if points.dtype != np.float64 or not points.flags.c_contiguous:
+        points = np.ascontiguousarray(points, dtype=np.float64)
+    return points.view(np.complex128)[..., 0]
+
+
+def _octant_j(z: np.ndarray) -> np.ndarray:
+    """Index j in 4..12 into the `*_OF_J` tables for vectors z already rotated by (pi/8 - heading)."""
+    # `+ 0.0` turns a -0.0 real part into +0.0, so that a zero vector reads as angle 0 (forward),
+    # not arctan2(0, -0.0) = pi.
+    angle = np.arctan2(z.imag, z.real + 0.0)
+    return (angle * _FOUR_OVER_PI + 8.0).astype(np.intp)
 
 
 def risk_features(
@@ -228,99 +254,83 @@ def risk_features(
         (B, feature_dim(cfg)) float32 array of 0s and 1s, columns as in `feature_names(cfg)`.
     """
     const = _constants(cfg)
-    num_envs = agent_pos.shape[0]
-    num_peds = ped_pos.shape[1]
-    dim = const.dim
-    out = np.zeros((num_envs, dim), dtype=np.float32)
+    num_envs, num_peds = ped_mask.shape
+    out = np.zeros((num_envs, const.dim), dtype=np.float32)
     flat = out.reshape(-1)
-    row_start = np.arange(0, num_envs * dim, dim)
+    row_start, block_start = _offsets(num_envs, const.dim, const.last_change_bin)
 
-    # ------------------------------------------------------------------ agent-only blocks
-    disp = agent_pos - agent_prev_pos
-    disp_x = disp[:, 0]
-    disp_y = disp[:, 1]
-    disp_sq = disp_x * disp_x + disp_y * disp_y
-    cos_h = np.cos(agent_heading)
-    sin_h = np.sin(agent_heading)
-    to_goal = goal - agent_pos
-    goal_x = to_goal[:, 0]
-    goal_y = to_goal[:, 1]
-    goal_sq = goal_x * goal_x + goal_y * goal_y
-    goal_present = goal_sq > _EPS_SQ
+    # Planar vectors are complex numbers x + iy: z * conj(w) holds w . z in its real part and
+    # w x z in its imaginary part, and a product with exp(i theta) rotates by theta, so each
+    # geometric step is one numpy call on (B,) or (K,) arrays.
+    pos = _as_complex(agent_pos)
+    disp = pos - _as_complex(agent_prev_pos)
+    disp_len = np.abs(disp)
+    to_goal = _as_complex(goal) - pos
+    heading_dir = np.exp(1j * agent_heading)
 
-    # 1. Heading error: unsigned angle between the goal direction and the motion (the heading
-    #    when the agent did not move), binned by comparing its cosine with cos(edges).
-    moving = disp_sq > _EPS_SQ
-    motion_x = np.where(moving, disp_x, cos_h)
-    motion_y = np.where(moving, disp_y, sin_h)
-    motion_sq = np.where(moving, disp_sq, 1.0)
-    cos_error = (goal_x * motion_x + goal_y * motion_y) / np.sqrt(np.maximum(goal_sq * motion_sq, _EPS_SQ * _EPS_SQ))
-    cos_error = np.where(goal_present, cos_error, 1.0)
-    heading_error = np.searchsorted(const.neg_cos_error_edges, -cos_error, side="right")
+    # 1. Heading error: |angle of to_goal * conj(motion)|, the motion being the heading when the
+    #    agent did not move. A goal exactly on the agent gives angle 0 (bin 0), as in the original.
+    motion = np.where(disp_len > _EPS_M, disp, heading_dir)
+    rel_goal = to_goal * motion.conj()
+    heading_error = np.abs(np.arctan2(rel_goal.imag, rel_goal.real + 0.0))
+    # 2. Goal direction relative to the heading snapped to k * 45 degrees (a zero vector: forward).
+    snapped = np.rint(agent_heading * _FOUR_OVER_PI).astype(np.intp) & 7
+    goal_j = _octant_j(to_goal * _SNAPPED_ROTATION[snapped])
+    # 3. Heading change: nearest centre to the unsigned angle between the headings, i.e. the
+    #    number of midpoints it exceeds, counted on cosines (no wrapping needed; ties go to the
+    #    lower bin). Counting cosines <= cos(change) counts the bins from the top.
+    cos_change = np.cos(agent_heading - agent_prev_heading)
+    # 6. Speed: floor(speed / width) clipped to the last bin, i.e. the number of inner edges <= speed.
+    speed = disp_len / dt
 
-    # 2. Goal direction: snap the heading to a multiple of 45 degrees, then snap the goal
-    #    direction relative to that snapped heading.
-    snapped = np.round(agent_heading * (4.0 / math.pi)) * (math.pi / 4.0)
-    goal_direction = _direction_index(goal_x, goal_y, np.cos(math.pi / 8 - snapped), np.sin(math.pi / 8 - snapped))
-    goal_direction = np.where(goal_present, goal_direction, 1)
+    columns = np.empty((4, num_envs), dtype=np.intp)
+    np.add(block_start[0], const.error_edges_rad.searchsorted(heading_error, side="right"), out=columns[0])
+    np.take(_GOAL_COLUMN_OF_J, goal_j, out=columns[1])
+    columns[1] += row_start
+    np.subtract(block_start[2], const.cos_change_midpoints.searchsorted(cos_change, side="right"), out=columns[2])
+    np.add(block_start[3], const.speed_edges_mps.searchsorted(speed, side="right"), out=columns[3])
+    flat[columns] = 1.0
 
-    # 3. Heading change: unsigned wrapped angle, nearest centre (ties to the lower bin).
-    change = np.abs(np.remainder(agent_heading - agent_prev_heading + math.pi, 2 * math.pi) - math.pi)
-    heading_change = np.searchsorted(const.change_midpoints_rad, change, side="left")
-
-    # 6. Speed: floor(speed / width), clipped to the last bin.
-    speed_bin = (np.sqrt(disp_sq) / dt / const.speed_width).astype(np.intp)
-    np.minimum(speed_bin, const.last_speed_bin, out=speed_bin)
-
-    flat[row_start + heading_error] = 1.0
-    flat[row_start + (_GOAL_DIRECTION + goal_direction)] = 1.0
-    flat[row_start + (_HEADING_CHANGE + heading_change)] = 1.0
-    flat[row_start + (_SPEED + speed_bin)] = 1.0
-
-    # ------------------------------------------------------------------ pedestrian blocks
-    # d = p_agent - p_ped for every pedestrian; keep the present ones closer than outer radius.
-    d_x = agent_pos[:, 0:1] - ped_pos[:, :, 0]
-    d_y = agent_pos[:, 1:2] - ped_pos[:, :, 1]
-    dist_sq = d_x * d_x + d_y * d_y
-    kept = np.flatnonzero((dist_sq < const.outer_sq) & ped_mask)
+    # ------------------------------------------------------------------ pedestrians
+    # d = p_agent - p_ped; keep the present pedestrians closer than the outer radius.
+    d = pos[:, None] - _as_complex(ped_pos)
+    dist = np.abs(d)
+    kept = ((dist < const.outer) & ped_mask).ravel().nonzero()[0]
     if kept.size == 0:
         out[:, _RISK:_INTIMATE:3] = 1.0  # every sector low
         return out
-
     env = kept // num_peds
-    d_x = d_x.reshape(-1)[kept]
-    d_y = d_y.reshape(-1)[kept]
-    dist_sq = dist_sq.reshape(-1)[kept]
-    vel = ped_vel.reshape(-1, 2)[kept]
-    inv_dt = 1.0 / dt
+    d = d.ravel()[kept]
+    dist = dist.ravel()[kept]
     # u = v_ped - v_agent, the pedestrian's velocity relative to the agent.
-    u_x = vel[:, 0] - (disp_x * inv_dt)[env]
-    u_y = vel[:, 1] - (disp_y * inv_dt)[env]
-    dot = u_x * d_x + u_y * d_y  # > 0 <=> phi < pi/2: closing in
-    cross = u_x * d_y - u_y * d_x
-    u_sq = u_x * u_x + u_y * u_y
+    u = _as_complex(ped_vel).ravel()[kept] - (disp / dt)[env]
+    ud = u * d.conj()  # real: u . d (> 0 <=> phi < pi/2, closing in); imag: d x u = -(u x d)
+    dot = ud.real
     if const.use_sin:
-        near_miss = cross * cross < const.tau_sq * u_sq  # |d| sin(phi) < tau
+        near_miss = np.abs(ud.imag) < const.tau * np.abs(u)  # |d| sin(phi) = |u x d| / |u| < tau
     else:
-        near_miss = dist_sq * (cross * cross) < const.tau_sq * (dot * dot)  # |d| |tan(phi)| < tau
-    degenerate = (u_sq <= _EPS_VEL_SQ) | (dist_sq <= _EPS_SQ)  # angle 0 in the original: high
-    closing = dot > 0
-    high = (closing & near_miss) | degenerate
-    level = (closing | degenerate).astype(np.intp) + high
+        near_miss = np.abs(ud.imag) * dist < const.tau * dot  # |d| |tan(phi)| = |d| |u x d| / (u . d) < tau
+    # u = 0 or d = 0: the original's angle is 0, i.e. "closing with zero miss distance": high.
+    degenerate = np.abs(ud) <= _EPS_DEGENERATE
+    high = near_miss | degenerate
+    level = np.add((dot > 0.0) | degenerate, high, dtype=np.intp)
 
-    # Sector of p_ped - p_agent = -d relative to the exact heading: rotate by pi/8 - h + pi.
-    angle = math.pi / 8 - agent_heading
-    sector = _direction_index(d_x, d_y, -np.cos(angle)[env], -np.sin(angle)[env])
+    # Sector of p_ped - p_agent = -d relative to the exact heading.
+    j = _octant_j(d * (heading_dir.conj() * _SECTOR_ROTATION)[env])
     start = row_start[env]
-    # Risk column 18 + 3 k + level with k = sector + 8 (outer ring).
-    flat[start + (_RISK + 3 * sector + level) + 24 * (dist_sq > const.inner_sq)] = 1.0
-    intimate = dist_sq < const.intimate_sq
+    # Risk column 18 + 3 k + level, k = direction + 8 in the outer ring (3 * 8 = 24 columns on).
+    columns = start + _RISK_COLUMN_OF_J[j] + level
+    columns += (dist > const.inner) * 24
+    flat[columns] = 1.0
+    intimate = dist < const.intimate
     if intimate.any():
-        flat[(start + sector)[intimate] + _INTIMATE] = 1.0
+        flat[(start + _INTIMATE_COLUMN_OF_J[j])[intimate]] = 1.0
 
-    # Sector level = max over its pedestrians: drop "medium" where "high" is set, then set
-    # "low" where neither is.
-    risk = out[:, _RISK:_INTIMATE].reshape(num_envs, 16, 3)
-    risk[:, :, 1] = risk[:, :, 1] > risk[:, :, 2]
-    risk[:, :, 0] = (risk[:, :, 1] + risk[:, :, 2]) == 0
+    # Sector level = max over its pedestrians: keep "medium" only where "high" is not set, then
+    # set "low" where neither is.
+    risk = out[:, _RISK:_INTIMATE].reshape(num_envs, _NUM_SECTORS, 3)
+    low, medium, high_col = risk[:, :, 0], risk[:, :, 1], risk[:, :, 2]
+    np.greater(medium, high_col, out=medium)
+    np.add(medium, high_col, out=low)
+    np.equal(low, 0.0, out=low)
     return out

@@ -1,0 +1,1 @@
+"""Learning algorithms as pure functions and small classes; nothing here imports ray."""

@@ -1,0 +1,129 @@
+"""Expert demonstrations: each pedestrian's risk-feature trajectory along its true path.
+
+The pedestrian plays the agent: its position per frame is the agent's, its heading the direction
+of its last displacement (held while it stands still; at t = 0 the env's initial heading), and
+the other pedestrians are those the env would show. The features come from the env core's own
+`observe`, so demonstrations and agent observations are computed by the same code. Cached as
+Parquet next to the scene, keyed by the scene's cache key and the feature and env configs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, config_to_dict
+from distributed_irl.data.scenes import load_scene, scene_cache_path, write_parquet_atomic
+from distributed_irl.envs.dynamics import STILL_DISTANCE_M, CrowdCore, CrowdState
+
+DEMOS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ExpertDemos:
+    """Feature trajectories of every pedestrian of a scene, concatenated episode after episode."""
+
+    scene: str
+    features: np.ndarray
+    """(S, F) float32 0/1 features."""
+    episode_offsets: np.ndarray
+    """(E+1,) int64: episode e is rows episode_offsets[e]:episode_offsets[e+1]; t restarts at 0."""
+    pedestrians: np.ndarray
+    """(E,) int64 the scene pedestrian index of each episode."""
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.pedestrians)
+
+    def episode(self, index: int) -> np.ndarray:
+        """(T, F) features of one episode, t = 0..T-1."""
+        return self.features[self.episode_offsets[index] : self.episode_offsets[index + 1]]
+
+    def time_steps(self) -> np.ndarray:
+        """(S,) int64 step index t of every row within its episode."""
+        lengths = np.diff(self.episode_offsets)
+        return np.arange(len(self.features)) - np.repeat(self.episode_offsets[:-1], lengths)
+
+
+def expert_state(core: CrowdCore, pedestrian: int, max_steps: int) -> CrowdState:
+    """The pedestrian's own path as a batch of T agent states (one per frame, t = 0..T-1)."""
+    frames, positions, _ = core.scene.track(pedestrian)
+    steps = min(len(frames), max_steps + 1)
+    frames, positions = frames[:steps], positions[:steps]
+    delta = np.diff(positions, axis=0)
+    moving = np.linalg.norm(delta, axis=1) > STILL_DISTANCE_M
+    raw = np.concatenate([[core.start_heading[pedestrian]], np.arctan2(delta[:, 1], delta[:, 0])])
+    # Forward-fill the heading over frames where the pedestrian stands still.
+    keep = np.concatenate([[True], moving])
+    heading = raw[np.maximum.accumulate(np.where(keep, np.arange(steps), 0))]
+    prev_index = np.maximum(np.arange(steps) - 1, 0)
+    return CrowdState(
+        pedestrian=np.full(steps, pedestrian, dtype=np.int64),
+        frame=frames,
+        step=np.arange(steps),
+        pos=positions,
+        prev_pos=positions[prev_index],
+        heading=heading,
+        prev_heading=heading[prev_index],
+        goal=np.repeat(core.goal_pos[pedestrian][None], steps, axis=0),
+        end_frame=np.full(steps, core.end_frame[pedestrian]),
+        num_collisions=np.zeros(steps, dtype=np.int64),
+    )
+
+
+def compute_demos(core: CrowdCore, max_steps: int) -> ExpertDemos:
+    """Features of every pedestrian's true path, at most `max_steps + 1` states each (the env's episode cap)."""
+    chunks = []
+    for pedestrian in range(core.scene.num_pedestrians):
+        chunks.append(core.observe(expert_state(core, pedestrian, max_steps), at_reset=True).features)
+    lengths = np.array([len(c) for c in chunks], dtype=np.int64)
+    features = np.concatenate(chunks) if chunks else np.zeros((0, core.num_features), np.float32)
+    return ExpertDemos(
+        scene=core.scene.name,
+        features=features,
+        episode_offsets=np.concatenate([[0], np.cumsum(lengths)]),
+        pedestrians=np.arange(core.scene.num_pedestrians, dtype=np.int64),
+    )
+
+
+def demos_cache_path(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cfg: FeaturesConfig) -> Path:
+    key = json.dumps(
+        [DEMOS_VERSION, scene_cache_path(scene, data_cfg).name, config_to_dict(features_cfg), env_cfg.max_steps]
+    )
+    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    return Path(data_cfg.cache_dir) / "demos" / f"{scene}-{digest}.parquet"
+
+
+def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cfg: FeaturesConfig) -> ExpertDemos:
+    """Expert demonstrations of a scene, built and cached on first use."""
+    path = demos_cache_path(scene, data_cfg, env_cfg, features_cfg)
+    if not path.exists():
+        core = CrowdCore(load_scene(scene, data_cfg), env_cfg, features_cfg)
+        demos = compute_demos(core, env_cfg.max_steps)
+        lengths = np.diff(demos.episode_offsets)
+        flat = pa.array(demos.features.astype(np.uint8).reshape(-1), pa.uint8())
+        table = pa.table(
+            {
+                "pedestrian": pa.array(np.repeat(demos.pedestrians, lengths), pa.int32()),
+                "t": pa.array(demos.time_steps(), pa.int32()),
+                "features": pa.FixedSizeListArray.from_arrays(flat, demos.features.shape[1]),
+            }
+        )
+        write_parquet_atomic(table, path)
+    table = pq.read_table(path)
+    pedestrian = table.column("pedestrian").to_numpy().astype(np.int64)
+    width = table.schema.field("features").type.list_size
+    features = table.column("features").combine_chunks().flatten().to_numpy().reshape(-1, width).astype(np.float32)
+    starts = np.flatnonzero(table.column("t").to_numpy() == 0)
+    return ExpertDemos(
+        scene=scene,
+        features=features,
+        episode_offsets=np.concatenate([starts, [len(features)]]).astype(np.int64),
+        pedestrians=pedestrian[starts],
+    )

@@ -1,0 +1,1 @@
+"""Crowd navigation environments over one batched numpy core."""

@@ -1,0 +1,260 @@
+"""The batched crowd simulator core shared by the single and the vector env (pure numpy).
+
+One `CrowdCore` per scene holds the replayed pedestrians; `CrowdState` holds B episodes as
+arrays with a leading episode axis. `step_state` is the deterministic kinematics; everything the
+envs return (features, reward, termination, evaluation info) comes from `CrowdCore.observe`.
+No ray, no torch, no I/O.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from distributed_irl.algos.handcrafted import handcrafted_reward
+from distributed_irl.config import EnvConfig, FeaturesConfig
+from distributed_irl.data.scenes import Scene
+from distributed_irl.features.risk import feature_dim, risk_features
+
+INTIMATE_DISTANCE_M = 0.5
+"""Hall's intimate zone [0, 0.5] m, used by the intrusion counts."""
+PERSONAL_DISTANCE_M = 1.2
+"""Hall's personal zone (0.5, 1.2] m."""
+STILL_DISTANCE_M = 1e-4
+"""A step shorter than this (metres) keeps the previous heading, for the tracker and the experts alike."""
+_MIN_HEADING_TRAVEL_M = 0.05
+"""A pedestrian's initial heading is the direction to where it first gets this far from its start."""
+
+
+@dataclass(frozen=True)
+class CrowdState:
+    """B episodes of the crowd simulator, every field with a leading episode axis.
+
+    Positions are metres in the scene's world frame; headings radians CCW from +x.
+    """
+
+    pedestrian: np.ndarray
+    """(B,) int64 index of the pedestrian the agent replaces."""
+    frame: np.ndarray
+    """(B,) int64 scene frame of the current state."""
+    step: np.ndarray
+    """(B,) int64 steps taken in the episode."""
+    pos: np.ndarray
+    """(B, 2) float64 agent position."""
+    prev_pos: np.ndarray
+    """(B, 2) float64 agent position one step earlier (== pos at reset)."""
+    heading: np.ndarray
+    """(B,) float64 agent heading."""
+    prev_heading: np.ndarray
+    """(B,) float64 agent heading one step earlier (== heading at reset)."""
+    goal: np.ndarray
+    """(B, 2) float64 the replaced pedestrian's last position."""
+    end_frame: np.ndarray
+    """(B,) int64 last frame with data for this episode; reaching it truncates."""
+    num_collisions: np.ndarray
+    """(B,) int64 steps so far that began in collision."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one call of `CrowdCore.observe` computes for B episodes."""
+
+    features: np.ndarray
+    """(B, F) float32 risk features: the policy's observation."""
+    reward: np.ndarray
+    """(B,) float64 hand-crafted reward of the step that led here (0 at reset)."""
+    terminated: np.ndarray
+    """(B,) bool the goal is reached."""
+    truncated: np.ndarray
+    """(B,) bool out of steps or out of data (never together with terminated)."""
+    collision: np.ndarray
+    """(B,) bool a pedestrian centre is closer than one diameter."""
+    nearest_distance: np.ndarray
+    """(B,) float64 metres to the nearest present pedestrian (inf if none)."""
+    num_intimate: np.ndarray
+    """(B,) int64 pedestrians within [0, 0.5] m."""
+    num_personal: np.ndarray
+    """(B,) int64 pedestrians within (0.5, 1.2] m."""
+    goal_distance: np.ndarray
+    """(B,) float64 metres to the goal."""
+    ground_truth_pos: np.ndarray
+    """(B, 2) float64 where the replaced pedestrian really was at this frame (its last position after its track ends)."""
+    distances: np.ndarray
+    """(B, N) float64 metres to the present pedestrians, inf where `ped_mask` is False."""
+
+
+def step_state(state: CrowdState, action: np.ndarray, cfg: EnvConfig, dt: float) -> CrowdState:
+    """Deterministic unicycle kinematics: the heading turns first, then the agent moves along it.
+
+    Args:
+        action: (B, 2) in [-1, 1] (clipped): target forward speed (-1 -> 0, 1 -> max_speed_mps)
+            and heading rate (-1 -> -max, 1 -> +max rad/s).
+    """
+    action = np.clip(action, -1.0, 1.0)
+    distance = (action[:, 0] + 1.0) * (0.5 * cfg.max_speed_mps * dt)
+    heading = state.heading + action[:, 1] * (cfg.max_heading_rate_rad_s * dt)
+    heading = (heading + np.pi) % (2 * np.pi) - np.pi
+    pos = np.empty_like(state.pos)
+    pos[:, 0] = state.pos[:, 0] + distance * np.cos(heading)
+    pos[:, 1] = state.pos[:, 1] + distance * np.sin(heading)
+    return CrowdState(
+        pedestrian=state.pedestrian,
+        frame=state.frame + 1,
+        step=state.step + 1,
+        pos=pos,
+        prev_pos=state.pos,
+        heading=heading,
+        prev_heading=state.heading,
+        goal=state.goal,
+        end_frame=state.end_frame,
+        num_collisions=state.num_collisions.copy(),
+    )
+
+
+def _initial_heading(positions: np.ndarray) -> float:
+    travel = np.linalg.norm(positions - positions[0], axis=1)
+    far = np.flatnonzero(travel >= _MIN_HEADING_TRAVEL_M)
+    target = positions[far[0]] if len(far) else positions[-1]
+    delta = target - positions[0]
+    return float(np.arctan2(delta[1], delta[0])) if np.any(delta) else 0.0
+
+
+class CrowdCore:
+    """A scene's pedestrians replayed frame by frame, with one of them replaced by the agent."""
+
+    def __init__(self, scene: Scene, env_cfg: EnvConfig, features_cfg: FeaturesConfig) -> None:
+        self.scene = scene
+        self.env_cfg = env_cfg
+        self.features_cfg = features_cfg
+        self.dt = scene.dt
+        self.num_features = feature_dim(features_cfg)
+        starts = scene.track_offsets[:-1]
+        ends = scene.track_offsets[1:] - 1
+        self.start_pos = scene.positions[starts]
+        self.goal_pos = scene.positions[ends]
+        self.start_heading = np.array(
+            [_initial_heading(scene.track(p)[1]) for p in range(scene.num_pedestrians)], dtype=np.float64
+        )
+        self.end_frame = np.minimum(scene.data_end_frames, scene.num_frames - 1)
+        self.pedestrian_radius = 0.5 * env_cfg.pedestrian_diameter_m
+
+    def reset(self, pedestrians: np.ndarray) -> tuple[CrowdState, Observation]:
+        """Start B episodes, one replacing each given pedestrian at its first frame and position."""
+        pedestrians = np.asarray(pedestrians, dtype=np.int64)
+        num = len(pedestrians)
+        heading = self.start_heading[pedestrians]
+        pos = self.start_pos[pedestrians]
+        state = CrowdState(
+            pedestrian=pedestrians,
+            frame=self.scene.start_frames[pedestrians].copy(),
+            step=np.zeros(num, dtype=np.int64),
+            pos=pos.copy(),
+            prev_pos=pos.copy(),
+            heading=heading.copy(),
+            prev_heading=heading.copy(),
+            goal=self.goal_pos[pedestrians].copy(),
+            end_frame=self.end_frame[pedestrians],
+            num_collisions=np.zeros(num, dtype=np.int64),
+        )
+        return state, self.observe(state, at_reset=True)
+
+    def step(self, state: CrowdState, action: np.ndarray) -> tuple[CrowdState, Observation]:
+        """One simulator step of every episode: kinematics, then the new observation."""
+        state = step_state(
+            state, np.asarray(action, dtype=np.float64).reshape(len(state.frame), 2), self.env_cfg, self.dt
+        )
+        obs = self.observe(state)
+        state.num_collisions[:] += obs.collision  # the state was created by step_state above
+        return state, obs
+
+    def pedestrians_at(self, frame: np.ndarray, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (B, N, 2), velocities (B, N, 2) and presence mask (B, N) of everyone at each frame.
+
+        N is the largest head count among the B frames; `exclude` (B,) removes the replaced pedestrian.
+        """
+        scene = self.scene
+        first = scene.frame_offsets[frame]
+        counts = scene.frame_offsets[frame + 1] - first
+        width = int(counts.max()) if len(counts) else 0
+        slot = np.arange(width)
+        mask = slot[None, :] < counts[:, None]
+        rows = scene.frame_order[np.minimum(first[:, None] + slot[None, :], len(scene.frame_order) - 1)]
+        mask &= scene.sample_pedestrian[rows] != exclude[:, None]
+        return scene.positions[rows], scene.velocities[rows], mask
+
+    def ground_truth_position(self, state: CrowdState) -> np.ndarray:
+        """(B, 2) where each replaced pedestrian really was at the state's frame."""
+        scene = self.scene
+        p = state.pedestrian
+        index = np.clip(state.frame - scene.start_frames[p], 0, scene.track_offsets[p + 1] - scene.track_offsets[p] - 1)
+        return scene.positions[scene.track_offsets[p] + index]
+
+    def observe(self, state: CrowdState, at_reset: bool = False) -> Observation:
+        """Features, reward, termination and evaluation info of the current state."""
+        ped_pos, ped_vel, mask = self.pedestrians_at(state.frame, state.pedestrian)
+        offset = ped_pos - state.pos[:, None, :]
+        distances = np.where(mask, np.sqrt(np.einsum("bnk,bnk->bn", offset, offset)), np.inf)
+        nearest = distances.min(axis=1, initial=np.inf)
+        intimate = (distances <= INTIMATE_DISTANCE_M).sum(axis=1)
+        features = risk_features(
+            state.pos,
+            state.prev_pos,
+            state.heading,
+            state.prev_heading,
+            state.goal,
+            ped_pos,
+            ped_vel,
+            mask,
+            self.features_cfg,
+            self.dt,
+        )
+        to_goal = state.goal - state.pos
+        goal_distance = np.sqrt(to_goal[:, 0] ** 2 + to_goal[:, 1] ** 2)
+        terminated = goal_distance <= self.env_cfg.goal_radius_m
+        truncated = ~terminated & ((state.step >= self.env_cfg.max_steps) | (state.frame >= state.end_frame))
+        if at_reset:
+            reward = np.zeros(len(state.frame))
+        else:
+            reward = handcrafted_reward(
+                state.prev_pos,
+                state.pos,
+                state.goal,
+                nearest,
+                self.pedestrian_radius,
+                self.env_cfg.goal_radius_m,
+                self.env_cfg.reward,
+            )
+        return Observation(
+            features=features,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+            collision=nearest < self.env_cfg.pedestrian_diameter_m,
+            nearest_distance=nearest,
+            num_intimate=intimate,
+            num_personal=(distances <= PERSONAL_DISTANCE_M).sum(axis=1) - intimate,
+            goal_distance=goal_distance,
+            ground_truth_pos=self.ground_truth_position(state),
+            distances=distances,
+        )
+
+    def ground_truth_action(self, state: CrowdState) -> np.ndarray:
+        """(B, 2) actions in [-1, 1] that steer each agent onto its pedestrian's next true position.
+
+        A closed-loop tracker: the heading turns toward the next position (within the rate limit)
+        and the speed covers the remaining distance (within the speed limit), so replaying them
+        follows the true path with near-zero drift wherever the pedestrian stays inside the limits.
+        """
+        target = self.ground_truth_position(dataclasses.replace(state, frame=state.frame + 1))
+        delta = target - state.pos
+        distance = np.linalg.norm(delta, axis=1)
+        desired = np.where(distance > STILL_DISTANCE_M, np.arctan2(delta[:, 1], delta[:, 0]), state.heading)
+        turn = (desired - state.heading + np.pi) % (2 * np.pi) - np.pi
+        rate = np.clip(turn / (self.env_cfg.max_heading_rate_rad_s * self.dt), -1.0, 1.0)
+        # Where the turn is rate-limited, move only as far as brings the agent closest to the target.
+        residual = turn - rate * self.env_cfg.max_heading_rate_rad_s * self.dt
+        along = distance * np.maximum(np.cos(residual), 0.0)
+        speed = np.clip(along / self.dt / self.env_cfg.max_speed_mps, 0.0, 1.0)
+        return np.stack([2.0 * speed - 1.0, rate], axis=1)

@@ -1,0 +1,47 @@
+from __future__ import annotations
+
+import numpy as np
+
+from distributed_irl.config import ExperimentConfig
+from distributed_irl.data.demos import load_demos
+from distributed_irl.data.scenes import load_scene
+from distributed_irl.envs.crowd_nav import CrowdNavEnv
+from distributed_irl.features.risk import feature_dim
+
+
+def test_demos_cover_every_pedestrian_and_are_cached(experiment_cfg: ExperimentConfig) -> None:
+    cfg = experiment_cfg
+    demos = load_demos("students003", cfg.data, cfg.env, cfg.features)
+    scene = load_scene("students003", cfg.data)
+    assert demos.num_episodes == scene.num_pedestrians
+    assert demos.features.shape == (demos.episode_offsets[-1], feature_dim(cfg.features))
+    lengths = np.diff(demos.episode_offsets)
+    expected = [min(scene.track_length(p), cfg.env.max_steps + 1) for p in range(scene.num_pedestrians)]
+    np.testing.assert_array_equal(lengths, expected)
+    assert set(np.unique(demos.features)) <= {0.0, 1.0}
+    again = load_demos("students003", cfg.data, cfg.env, cfg.features)
+    np.testing.assert_array_equal(again.features, demos.features)
+    assert np.all(demos.time_steps()[demos.episode_offsets[:-1]] == 0)
+
+
+def test_demos_equal_the_env_observations_along_the_true_path(experiment_cfg: ExperimentConfig) -> None:
+    cfg = experiment_cfg
+    scene = load_scene("students001", cfg.data)
+    demos = load_demos("students001", cfg.data, cfg.env, cfg.features)
+    env = CrowdNavEnv(scene, cfg.env, cfg.features)
+    same, total = 0, 0
+    for pedestrian in (0, 40, 120):
+        obs, _ = env.reset(options={"pedestrian": pedestrian})
+        expert = demos.episode(pedestrian)
+        observed = [obs]
+        for _ in range(len(expert) - 1):
+            obs, _, terminated, truncated, _ = env.step(env.ground_truth_action())
+            observed.append(obs)
+            if terminated or truncated:
+                break
+        observed_arr = np.array(observed)
+        np.testing.assert_array_equal(observed_arr[0], expert[0])
+        same += int(np.all(observed_arr == expert[: len(observed_arr)], axis=1).sum())
+        total += len(observed_arr)
+    # Identical but where the tracker had to clip a turn or a speed beyond the action limits.
+    assert same / total > 0.97
