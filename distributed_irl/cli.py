@@ -168,6 +168,33 @@ def cmd_bench_env(args: argparse.Namespace) -> None:
     _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
 
 
+# --------------------------------------------------------------------------- train
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from distributed_irl.runtime.serial import train_serial
+
+    if args.resume is not None:
+        if args.config is not None or args.overrides:
+            raise CommandError("--resume continues a run with its own config.yaml; drop --config and overrides")
+        cfg = None
+    else:
+        cfg = _config(args)
+    run_dir, last = train_serial(cfg, resume=Path(args.resume) if args.resume else None, progress=not args.json)  # type: ignore[arg-type]
+    result = {"run_dir": str(run_dir), **last}
+
+    def text(r: dict[str, Any]) -> str:
+        keys = ("iteration", "env_steps", "iterations_per_s", "success_rate", "feature_rmse", "wall_time_s")
+        shown = ", ".join(
+            f"{k} {r[k]:.4g}" if isinstance(r.get(k), float) else f"{k} {r.get(k)}" for k in keys if k in r
+        )
+        return f"run {r['run_dir']}: {shown}"
+
+    _print(result, args.json, text)
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -199,6 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(render)
     render.set_defaults(func=cmd_render)
 
+    train = commands.add_parser("train", help="train ReplayIRL, det-MEDIRL or SAC (hand-crafted reward)")
+    train.add_argument("--mode", choices=["serial"], default="serial", help="serial: the single-process reference")
+    train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
+    train.add_argument("--json", action="store_true", help="print the final metrics as JSON (no progress bar)")
+    _add_config_args(train)
+    train.set_defaults(func=cmd_train)
+
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"
     )
@@ -215,7 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
-    except (CommandError, ConfigError, VspFormatError, FileNotFoundError, KeyError, ValueError) as exc:
+    except (CommandError, ConfigError, VspFormatError, FileNotFoundError, FileExistsError, KeyError, ValueError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"distributed-irl: error: {message}", file=sys.stderr)
         return 2

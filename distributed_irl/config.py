@@ -106,7 +106,8 @@ class DataConfig:
 
 
 def _check_scene_names(cfg: ExperimentConfig) -> None:
-    _check(cfg.env.scene in cfg.data.scenes, "env.scene", f"unknown scene {cfg.env.scene!r}; data.scenes has {sorted(cfg.data.scenes)}")
+    known = sorted(cfg.data.scenes)
+    _check(cfg.env.scene in cfg.data.scenes, "env.scene", f"unknown scene {cfg.env.scene!r}; data.scenes has {known}")
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,7 @@ class RewardConfig:
     near_weight: float = 0.01
     """Scale of the near-miss term, active while the nearest pedestrian is within 2 diameters (4 r_ped)."""
     monotone_near_penalty: bool = False
-    """False: the literal -near_weight * d_min of the paper (larger when farther); True: -near_weight * (4 r_ped - d_min)."""
+    """False: the paper's literal -near_weight * d_min (larger when farther); True: -near_weight * (4 r_ped - d_min)."""
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,138 @@ class FeaturesConfig:
 
 
 @dataclass(frozen=True)
+class SACConfig:
+    """Soft actor-critic (Haarnoja et al. 2018b) with the paper's overrides (IMPLEMENTATION_NOTES §6)."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers of the policy and of each Q network (ReLU)."""
+    lr: float = 3e-4
+    """AdamW learning rate of policy, critics and temperature."""
+    lr_decay: float = 0.9999
+    """ExponentialLR factor applied after every update."""
+    weight_decay: float = 1e-4
+    """AdamW decoupled weight decay (not applied to the temperature)."""
+    batch_size: int = 512
+    """Transitions per SAC update."""
+    gamma: float = 0.99
+    """Discount of the TD target."""
+    tau: float = 0.005
+    """Polyak factor of the target critics, updated every step."""
+    target_entropy: float | None = None
+    """Entropy target of the temperature; None -> -dim(A) = -2."""
+    initial_alpha: float = 1.0
+    """Initial temperature (softlearning: log alpha = 0)."""
+    log_std_min: float = -20.0
+    """Lower clamp of the policy's log standard deviation."""
+    log_std_max: float = 2.0
+    """Upper clamp of the policy's log standard deviation."""
+
+    def __post_init__(self) -> None:
+        _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "sac.hidden_sizes", "needs positive sizes")
+        _check(self.lr > 0, "sac.lr", "must be > 0")
+        _check(0 < self.lr_decay <= 1, "sac.lr_decay", "must be in (0, 1]")
+        _check(self.weight_decay >= 0, "sac.weight_decay", "must be >= 0")
+        _check(self.batch_size >= 1, "sac.batch_size", "must be >= 1")
+        _check(0 <= self.gamma < 1, "sac.gamma", "must be in [0, 1)")
+        _check(0 < self.tau <= 1, "sac.tau", "must be in (0, 1]")
+        _check(self.initial_alpha > 0, "sac.initial_alpha", "must be > 0")
+        _check(self.log_std_min < self.log_std_max, "sac.log_std_min", "must be below log_std_max")
+
+
+@dataclass(frozen=True)
+class IRLConfig:
+    """Reward learning: ReplayIRL (L_obs - L_IS as a discriminator, NOTES §4.3) and det-MEDIRL."""
+
+    hidden_sizes: tuple[int, ...] = (128, 128)
+    """Hidden layers of the state-only reward net (ReLU)."""
+    output: Literal["linear", "tanh"] = "linear"
+    """Reward head: unbounded as in the paper, or tanh as in det-MEDIRL."""
+    lr: float = 1e-4
+    """AdamW learning rate of the reward net."""
+    lr_decay: float = 0.9999
+    """ExponentialLR factor applied after every reward update."""
+    weight_decay: float = 1e-4
+    """AdamW decoupled weight decay."""
+    num_expert_episodes: int = 16
+    """n_E: expert episodes per reward update."""
+    num_agent_episodes: int = 16
+    """n_B: agent episodes per reward update (from the replay for ReplayIRL, fresh roll-outs for det-MEDIRL)."""
+    sigma_t: float = 0.089
+    """sigma_T of the expert density 1/(sigma_T sqrt(2 pi)) per action dimension (0.089: SAC's target entropy)."""
+    gamma: float = 0.99
+    """The gamma of gamma^t in the reward objective."""
+    discount: Literal["logit", "likelihood"] = "logit"
+    """'logit': gamma^t R(s_t) inside the logit (the paper); 'likelihood': gamma^t weighs each step's log-likelihood."""
+
+    def __post_init__(self) -> None:
+        _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "irl.hidden_sizes", "needs positive sizes")
+        _check(self.lr > 0, "irl.lr", "must be > 0")
+        _check(0 < self.lr_decay <= 1, "irl.lr_decay", "must be in (0, 1]")
+        _check(self.weight_decay >= 0, "irl.weight_decay", "must be >= 0")
+        _check(self.num_expert_episodes >= 1, "irl.num_expert_episodes", "must be >= 1")
+        _check(self.num_agent_episodes >= 1, "irl.num_agent_episodes", "must be >= 1")
+        _check(self.sigma_t > 0, "irl.sigma_t", "must be > 0")
+        _check(0 < self.gamma <= 1, "irl.gamma", "must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """The transition ring buffer."""
+
+    capacity: int = 500_000
+    """Transitions kept; the oldest are overwritten (a paper-scale ReplayIRL run of 1.3e5 steps never wraps)."""
+
+    def __post_init__(self) -> None:
+        _check(self.capacity >= 1, "replay.capacity", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What to train and the schedule of Algorithm 1."""
+
+    algo: Literal["replay_irl", "det_medirl", "sac_handcrafted"] = "replay_irl"
+    """replay_irl: the paper's method; det_medirl: fresh roll-outs per reward step; sac_handcrafted: SAC on Eq. 1-3."""
+    iterations: int = 130_000
+    """Budget: env-step iterations (replay_irl, sac_handcrafted) or reward iterations (det_medirl)."""
+    warmup_steps: int = 1_000
+    """Uniform-random actions before the policy acts and the learners update."""
+    sac_every: int = 1
+    """i_RL: one SAC update every this many env steps."""
+    reward_every: int = 3
+    """i_IRL: one ReplayIRL reward update every this many iterations."""
+    det_medirl_env_steps: int = 500
+    """det_medirl: env steps (each with its SAC update) between two reward updates."""
+    num_envs: int = 1
+    """Episodes stepped together by the training env (1 = the paper's Algorithm 1 step for step)."""
+    log_every: int = 500
+    """Env-step iterations (reward iterations for det_medirl) between two metrics lines."""
+    checkpoint_every: int = 10_000
+    """Iterations between two checkpoints (a final one is always written)."""
+    runs_dir: str = "runs"
+    """Where run directories are created."""
+    name: str | None = None
+    """Run directory name; None -> <algo>-s<seed>-<timestamp>."""
+    torch_threads: int = 1
+    """torch.set_num_threads for the learners (1 keeps actors from fighting over cores)."""
+
+    def __post_init__(self) -> None:
+        _check(self.iterations >= 1, "train.iterations", "must be >= 1")
+        _check(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
+        _check(self.sac_every >= 1, "train.sac_every", "must be >= 1")
+        _check(self.reward_every >= 1, "train.reward_every", "must be >= 1")
+        _check(self.det_medirl_env_steps >= 1, "train.det_medirl_env_steps", "must be >= 1")
+        _check(self.num_envs >= 1, "train.num_envs", "must be >= 1")
+        _check(self.log_every >= 1, "train.log_every", "must be >= 1")
+        _check(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1")
+        _check(self.torch_threads >= 1, "train.torch_threads", "must be >= 1")
+        _check(
+            self.name is None or ("/" not in self.name and self.name not in ("", ".", "..")),
+            "train.name",
+            "must be a plain folder name",
+        )
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """The whole configuration tree of a run."""
 
@@ -202,6 +335,14 @@ class ExperimentConfig:
     """Crowd navigation environment."""
     features: FeaturesConfig = field(default_factory=FeaturesConfig)
     """Risk feature constants."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """Soft actor-critic."""
+    irl: IRLConfig = field(default_factory=IRLConfig)
+    """Reward learning."""
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Replay buffer."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Algorithm and schedule."""
     seed: int = 0
     """Root seed; every component derives its own from it."""
 

@@ -7,10 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from distributed_irl.config import DataConfig, ExperimentConfig, load_config
 
 REPO = Path(__file__).resolve().parents[1]
+
+# One intra-op thread: with two, OpenMP spin-waits turn a busy second core into 50x slowdowns.
+torch.set_num_threads(1)
 
 
 @pytest.fixture

@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, config_to_dict
 from distributed_irl.data.scenes import load_scene, scene_cache_path, write_parquet_atomic
 from distributed_irl.envs.dynamics import STILL_DISTANCE_M, CrowdCore, CrowdState
+from distributed_irl.types import EpisodeBatch
 
 DEMOS_VERSION = 1
 
@@ -44,6 +45,27 @@ class ExpertDemos:
     def episode(self, index: int) -> np.ndarray:
         """(T, F) features of one episode, t = 0..T-1."""
         return self.features[self.episode_offsets[index] : self.episode_offsets[index + 1]]
+
+    def sample_episodes(self, num_episodes: int, rng: np.random.Generator, action_dim: int = 2) -> EpisodeBatch:
+        """`num_episodes` expert episodes drawn uniformly, as the states at which the expert acted.
+
+        An episode of T states contributes its first T - 1 (the last state takes no action), so
+        expert and replay episodes cover the same kind of (state, action) steps. Actions are
+        unobserved and left at zero; the expert density is a constant.
+        """
+        picks = rng.integers(self.num_episodes, size=num_episodes)
+        starts = self.episode_offsets[picks]
+        lengths = np.maximum(self.episode_offsets[picks + 1] - starts - 1, 1)
+        episode = np.repeat(np.arange(num_episodes), lengths)
+        step = np.arange(len(episode)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+        obs = self.features[np.repeat(starts, lengths) + step]
+        return EpisodeBatch(
+            obs=obs,
+            action=np.zeros((len(obs), action_dim), np.float32),
+            step=step.astype(np.int64),
+            episode=episode,
+            num_episodes=num_episodes,
+        )
 
     def time_steps(self) -> np.ndarray:
         """(S,) int64 step index t of every row within its episode."""

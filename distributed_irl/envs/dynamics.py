@@ -80,7 +80,7 @@ class Observation:
     goal_distance: np.ndarray
     """(B,) float64 metres to the goal."""
     ground_truth_pos: np.ndarray
-    """(B, 2) float64 where the replaced pedestrian really was at this frame (its last position after its track ends)."""
+    """(B, 2) float64 where the replaced pedestrian was at this frame (its last position once its track ends)."""
     distances: np.ndarray
     """(B, N) float64 metres to the present pedestrians, inf where `ped_mask` is False."""
 

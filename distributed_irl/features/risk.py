@@ -114,8 +114,8 @@ _NUM_SECTORS = 16
 
 _EPS_M = 1e-9
 """Displacements and goal vectors shorter than this (metres) count as zero."""
-_EPS_DEGENERATE = 1e-12
-"""|u| |d| (m^2/s) at or below this counts as zero relative velocity or zero distance (high risk)."""
+_EPS_DOT = 1e-12
+"""Bias (m^2/s) on u . d that makes u = 0 or d = 0 read as phi = 0 (high risk), as in the original."""
 
 # Sector look-up. A vector w is rotated by (pi/8 - heading), so the 45-degree sectors centred on
 # the 8 directions become the octants [m pi/4, (m+1) pi/4), m = 0 (forward), 1, ... 7 (CCW), and
@@ -160,10 +160,9 @@ def feature_names(cfg: FeaturesConfig) -> tuple[str, ...]:
 
 class _Constants(NamedTuple):
     dim: int
-    error_edges_rad: np.ndarray  # (3,) heading-error bin edges
-    cos_change_midpoints: np.ndarray  # (C-1,) ascending cos of the midpoints between heading-change centres
-    last_change_bin: int
-    speed_edges_mps: np.ndarray  # (S-1,) inner edges of the speed bins
+    edges: np.ndarray
+    """Sorted bin edges of three blocks binned by one `searchsorted`: heading error - 10 (rad),
+    -5 - cos(midpoints between heading-change centres), and the inner speed-bin edges (m/s)."""
     inner: float
     outer: float
     intimate: float
@@ -171,19 +170,31 @@ class _Constants(NamedTuple):
     use_sin: bool
 
 
+# Shifts that keep the three binned quantities apart: heading error - 10 lies in [-10, -6.9],
+# -5 - cos(heading change) in [-6, -4] and the speed in [0, inf). Only angles are shifted, so
+# the speed edges stay exact.
+_ERROR_SHIFT = -10.0
+_CHANGE_SHIFT = -5.0
+
+
 @functools.lru_cache(maxsize=32)
 def _constants(cfg: FeaturesConfig) -> _Constants:
     centres = np.radians(np.asarray(cfg.heading_change_centres_deg, dtype=np.float64))
     midpoints = 0.5 * (centres[1:] + centres[:-1])
     if not (0.0 <= centres[0] and midpoints[-1] <= math.pi):
-        # The bins are found by comparing cosines, which is only monotonic on [0, pi].
+        # The heading-change bins compare cosines, which is only monotonic on [0, pi].
         raise ValueError(f"heading_change_centres_deg must lie in [0, 180]: {cfg.heading_change_centres_deg}")
+    edges = np.concatenate(
+        (
+            np.asarray(cfg.heading_error_edges_rad, dtype=np.float64) + _ERROR_SHIFT,
+            _CHANGE_SHIFT - np.cos(midpoints),
+            np.arange(1, cfg.num_speed_bins) * (cfg.max_speed_mps / cfg.num_speed_bins),
+        )
+    )
+    edges.flags.writeable = False
     return _Constants(
         dim=feature_dim(cfg),
-        error_edges_rad=np.asarray(cfg.heading_error_edges_rad, dtype=np.float64),
-        cos_change_midpoints=np.cos(midpoints)[::-1].copy(),
-        last_change_bin=len(centres) - 1,
-        speed_edges_mps=np.arange(1, cfg.num_speed_bins) * (cfg.max_speed_mps / cfg.num_speed_bins),
+        edges=edges,
         inner=cfg.inner_radius_m,
         outer=cfg.outer_radius_m,
         intimate=cfg.intimate_radius_m,
@@ -193,18 +204,22 @@ def _constants(cfg: FeaturesConfig) -> _Constants:
 
 
 @functools.lru_cache(maxsize=64)
-def _offsets(num_envs: int, dim: int, last_change_bin: int) -> tuple[np.ndarray, np.ndarray]:
-    """(B,) flat start of each row, and (4, B) flat offsets of the one-hot agent blocks.
+def _offsets(num_envs: int, dim: int, num_change_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat indices into the (B, dim) output, cached per batch size (read-only).
 
-    The heading-change offset points at the block's LAST column because that bin is found
-    counting down (see `risk_features`).
+    Returns:
+        (B,) start of each row; (3, B) offsets that turn the `searchsorted` counts over
+        `_Constants.edges` of the heading error, heading change and speed into flat columns;
+        (B * 16,) "low" column of each risk sector.
     """
     row_start = np.arange(0, num_envs * dim, dim, dtype=np.intp)
-    blocks = np.array([_HEADING_ERROR, 0, _HEADING_CHANGE + last_change_bin, _SPEED], dtype=np.intp)
+    edges_before = np.array([0, 3, 3 + num_change_bins - 1])
+    blocks = np.array([_HEADING_ERROR, _HEADING_CHANGE, _SPEED]) - edges_before
     block_start = blocks[:, None] + row_start
-    row_start.flags.writeable = False
-    block_start.flags.writeable = False
-    return row_start, block_start
+    sector_start = (row_start[:, None] + (_RISK + 3 * np.arange(_NUM_SECTORS, dtype=np.intp))).ravel()
+    for array in (row_start, block_start, sector_start):
+        array.flags.writeable = False
+    return row_start, block_start, sector_start
 
 
 def _as_complex(points: np.ndarray) -> np.ndarray:
@@ -257,47 +272,44 @@ def risk_features(
     num_envs, num_peds = ped_mask.shape
     out = np.zeros((num_envs, const.dim), dtype=np.float32)
     flat = out.reshape(-1)
-    row_start, block_start = _offsets(num_envs, const.dim, const.last_change_bin)
+    row_start, block_start, sector_start = _offsets(num_envs, const.dim, len(cfg.heading_change_centres_deg))
 
     # Planar vectors are complex numbers x + iy: z * conj(w) holds w . z in its real part and
     # w x z in its imaginary part, and a product with exp(i theta) rotates by theta, so each
     # geometric step is one numpy call on (B,) or (K,) arrays.
-    pos = _as_complex(agent_pos)
-    disp = pos - _as_complex(agent_prev_pos)
+    disp = _as_complex(agent_pos - agent_prev_pos)
     disp_len = np.abs(disp)
-    to_goal = _as_complex(goal) - pos
+    to_goal = _as_complex(goal - agent_pos)
     heading_dir = np.exp(1j * agent_heading)
+    binned = np.empty((3, num_envs))  # heading error, heading change, speed; see `_Constants.edges`
 
     # 1. Heading error: |angle of to_goal * conj(motion)|, the motion being the heading when the
     #    agent did not move. A goal exactly on the agent gives angle 0 (bin 0), as in the original.
     motion = np.where(disp_len > _EPS_M, disp, heading_dir)
     rel_goal = to_goal * motion.conj()
-    heading_error = np.abs(np.arctan2(rel_goal.imag, rel_goal.real + 0.0))
+    np.abs(np.arctan2(rel_goal.imag, rel_goal.real + 0.0), out=binned[0])
+    binned[0] += _ERROR_SHIFT
     # 2. Goal direction relative to the heading snapped to k * 45 degrees (a zero vector: forward).
     snapped = np.rint(agent_heading * _FOUR_OVER_PI).astype(np.intp) & 7
     goal_j = _octant_j(to_goal * _SNAPPED_ROTATION[snapped])
-    # 3. Heading change: nearest centre to the unsigned angle between the headings, i.e. the
-    #    number of midpoints it exceeds, counted on cosines (no wrapping needed; ties go to the
-    #    lower bin). Counting cosines <= cos(change) counts the bins from the top.
-    cos_change = np.cos(agent_heading - agent_prev_heading)
-    # 6. Speed: floor(speed / width) clipped to the last bin, i.e. the number of inner edges <= speed.
-    speed = disp_len / dt
-
-    columns = np.empty((4, num_envs), dtype=np.intp)
-    np.add(block_start[0], const.error_edges_rad.searchsorted(heading_error, side="right"), out=columns[0])
-    np.take(_GOAL_COLUMN_OF_J, goal_j, out=columns[1])
-    columns[1] += row_start
-    np.subtract(block_start[2], const.cos_change_midpoints.searchsorted(cos_change, side="right"), out=columns[2])
-    np.add(block_start[3], const.speed_edges_mps.searchsorted(speed, side="right"), out=columns[3])
+    flat[row_start + _GOAL_COLUMN_OF_J[goal_j]] = 1.0
+    # 3. Heading change: the nearest centre to the unsigned angle between the headings is the
+    #    number of midpoints that angle exceeds; compared on cosines, no wrapping is needed.
+    np.cos(agent_heading - agent_prev_heading, out=binned[1])
+    np.subtract(_CHANGE_SHIFT, binned[1], out=binned[1])
+    # 6. Speed: floor(speed / width) clipped to the last bin = the number of inner edges <= speed.
+    np.divide(disp_len, dt, out=binned[2])
+    columns = const.edges.searchsorted(binned, side="right")
+    columns += block_start
     flat[columns] = 1.0
 
     # ------------------------------------------------------------------ pedestrians
-    # d = p_agent - p_ped; keep the present pedestrians closer than the outer radius.
-    d = pos[:, None] - _as_complex(ped_pos)
+    # d = p_agent - p_ped; keep the present pedestrians closer than the outer radius (K of them).
+    d = _as_complex(agent_pos[:, None, :] - ped_pos)
     dist = np.abs(d)
     kept = ((dist < const.outer) & ped_mask).ravel().nonzero()[0]
     if kept.size == 0:
-        out[:, _RISK:_INTIMATE:3] = 1.0  # every sector low
+        flat[sector_start] = 1.0  # every sector low
         return out
     env = kept // num_peds
     d = d.ravel()[kept]
@@ -305,32 +317,30 @@ def risk_features(
     # u = v_ped - v_agent, the pedestrian's velocity relative to the agent.
     u = _as_complex(ped_vel).ravel()[kept] - (disp / dt)[env]
     ud = u * d.conj()  # real: u . d (> 0 <=> phi < pi/2, closing in); imag: d x u = -(u x d)
-    dot = ud.real
+    # The dot product carries a tiny positive bias, so that u = 0 or d = 0 (phi undefined; the
+    # original's angle function returns 0 there) reads as phi = 0: closing with zero miss
+    # distance, i.e. high risk. Elsewhere it only moves the phi = pi/2 boundary by ~1e-12.
+    dot = ud.real + _EPS_DOT
+    closing = dot > 0.0
     if const.use_sin:
-        near_miss = np.abs(ud.imag) < const.tau * np.abs(u)  # |d| sin(phi) = |u x d| / |u| < tau
+        # |d| sin(phi) = |u x d| / |u| < tau, closing only.
+        high = (np.abs(ud.imag) < const.tau * np.abs(u) + _EPS_DOT) & closing
     else:
-        near_miss = np.abs(ud.imag) * dist < const.tau * dot  # |d| |tan(phi)| = |d| |u x d| / (u . d) < tau
-    # u = 0 or d = 0: the original's angle is 0, i.e. "closing with zero miss distance": high.
-    degenerate = np.abs(ud) <= _EPS_DEGENERATE
-    high = near_miss | degenerate
-    level = np.add((dot > 0.0) | degenerate, high, dtype=np.intp)
+        # |d| |tan(phi)| = |d| |u x d| / (u . d) < tau; false whenever u . d <= 0.
+        high = np.abs(ud.imag) * dist < const.tau * dot
+    level = np.add(closing, high, dtype=np.intp)  # 0 low, 1 medium, 2 high
 
-    # Sector of p_ped - p_agent = -d relative to the exact heading.
+    # Sector k of p_ped - p_agent = -d relative to the exact heading, + 8 in the outer ring; the
+    # sector's level is the maximum over its pedestrians (an empty sector stays low).
     j = _octant_j(d * (heading_dir.conj() * _SECTOR_ROTATION)[env])
-    start = row_start[env]
-    # Risk column 18 + 3 k + level, k = direction + 8 in the outer ring (3 * 8 = 24 columns on).
-    columns = start + _RISK_COLUMN_OF_J[j] + level
-    columns += (dist > const.inner) * 24
-    flat[columns] = 1.0
-    intimate = dist < const.intimate
-    if intimate.any():
-        flat[(start + _INTIMATE_COLUMN_OF_J[j])[intimate]] = 1.0
+    sector = env * _NUM_SECTORS + _DIRECTION_OF_J[j]
+    sector += (dist > const.inner) * 8
+    sector_level = np.zeros(num_envs * _NUM_SECTORS, dtype=np.intp)
+    np.maximum.at(sector_level, sector, level)
+    sector_level += sector_start
+    flat[sector_level] = 1.0
 
-    # Sector level = max over its pedestrians: keep "medium" only where "high" is not set, then
-    # set "low" where neither is.
-    risk = out[:, _RISK:_INTIMATE].reshape(num_envs, _NUM_SECTORS, 3)
-    low, medium, high_col = risk[:, :, 0], risk[:, :, 1], risk[:, :, 2]
-    np.greater(medium, high_col, out=medium)
-    np.add(medium, high_col, out=low)
-    np.equal(low, 0.0, out=low)
+    intimate = dist < const.intimate
+    if np.count_nonzero(intimate):
+        flat[(row_start[env] + _INTIMATE_COLUMN_OF_J[j])[intimate]] = 1.0
     return out

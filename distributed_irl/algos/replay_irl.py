@@ -1,0 +1,112 @@
+"""ReplayIRL reward learning: the paper's L_obs - L_IS as a per-step discriminator likelihood.
+
+IMPLEMENTATION_NOTES §4.3: with f_t = gamma^t R(s_t) and D_t = e^{f_t} / (e^{f_t} + pi(a_t|s_t)),
+L_obs - L_IS is (up to a theta-free term) E_E[sum_t log D_t] + E_B[sum_t log(1 - D_t)] when the
+expert and replay halves of the mixture are each averaged over their own episodes and then
+added. We minimise the equivalent binary cross-entropy on the logit f_t - log pi(a_t|s_t):
+label 1 for expert steps (with the constant density pi_E = prod 1/(sigma_T sqrt(2 pi))), label 0
+for replay steps (log pi of the stored action under the CURRENT policy, no gradient into it).
+Minimising it is gradient ascent on L, which fixes the sign of the paper's algorithm box.
+
+Reward relabelling follows acme's AIL learner: the replay stores the env's raw transitions and
+SAC batches get r_t = R_theta(s_{t+1}) at sample time with the current reward weights.
+No ray.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+
+from distributed_irl.types import EpisodeBatch
+
+
+def expert_log_density(sigma_t: float, action_dim: int) -> float:
+    """log pi_E = -d log(sigma_T sqrt(2 pi)): the constant expert action density (NOTES §4.3 item 6)."""
+    return -action_dim * math.log(sigma_t * math.sqrt(2 * math.pi))
+
+
+def _discount(step: torch.Tensor, gamma: float) -> torch.Tensor:
+    return torch.pow(torch.as_tensor(gamma, dtype=torch.float32), step.to(torch.float32))
+
+
+def replay_irl_loss(
+    expert_reward: torch.Tensor,
+    expert: EpisodeBatch,
+    agent_reward: torch.Tensor,
+    agent: EpisodeBatch,
+    agent_log_prob: torch.Tensor,
+    log_expert_density: float,
+    gamma: float,
+    discount: Literal["logit", "likelihood"] = "logit",
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Discriminator BCE whose minimum maximises the paper's L_obs - L_IS.
+
+    Args:
+        expert_reward: (M_E,) R_theta(s_t) on the expert steps of `expert` (tensors of steps/episodes).
+        agent_reward: (M_B,) R_theta(s_t) on the replay steps of `agent`.
+        agent_log_prob: (M_B,) log pi(a_t|s_t) of the stored actions under the current policy (no grad).
+        log_expert_density: log pi_E of an expert step.
+        gamma: discount of gamma^t.
+        discount: "logit" puts gamma^t on R inside the logit (paper); "likelihood" weighs each
+            step's log-likelihood by gamma^t (the discounted AIRL likelihood).
+
+    Returns:
+        loss = mean_E sum_t softplus(-logit_t) + mean_B sum_t softplus(logit_t), with
+        softplus(x) = logaddexp(0, x), and metrics.
+    """
+    expert_discount = _discount(expert.step, gamma)
+    agent_discount = _discount(agent.step, gamma)
+    if discount == "logit":
+        expert_logit = expert_discount * expert_reward - log_expert_density
+        agent_logit = agent_discount * agent_reward - agent_log_prob
+        expert_weight = agent_weight = None
+    else:
+        expert_logit = expert_reward - log_expert_density
+        agent_logit = agent_reward - agent_log_prob
+        expert_weight, agent_weight = expert_discount, agent_discount
+    zero_e = torch.zeros_like(expert_logit)
+    zero_b = torch.zeros_like(agent_logit)
+    expert_nll = torch.logaddexp(zero_e, -expert_logit)  # -log D_t
+    agent_nll = torch.logaddexp(zero_b, agent_logit)  # -log(1 - D_t)
+    if expert_weight is not None and agent_weight is not None:
+        expert_nll = expert_weight * expert_nll
+        agent_nll = agent_weight * agent_nll
+    # Sum over each episode's steps, then average within each group, then add the groups.
+    loss = expert_nll.sum() / expert.num_episodes + agent_nll.sum() / agent.num_episodes
+    with torch.no_grad():
+        metrics = {
+            "reward_loss": float(loss),
+            "reward_expert_mean": float(expert_reward.mean()),
+            "reward_agent_mean": float(agent_reward.mean()),
+            "discriminator_expert": float(torch.sigmoid(expert_logit).mean()),
+            "discriminator_agent": float(torch.sigmoid(agent_logit).mean()),
+        }
+    return loss, metrics
+
+
+def det_medirl_loss(
+    expert_reward: torch.Tensor, expert: EpisodeBatch, agent_reward: torch.Tensor, agent: EpisodeBatch, gamma: float
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """det-MEDIRL in the paper's batch form (NOTES §2.4): mean_agent sum_t gamma^t R - mean_expert sum_t gamma^t R.
+
+    Its gradient is the MaxEnt feature-expectation gradient with empirical visitation from
+    fresh deterministic roll-outs: descending it raises R on expert states and lowers it on the
+    policy's.
+    """
+    expert_return = (_discount(expert.step, gamma) * expert_reward).sum() / expert.num_episodes
+    agent_return = (_discount(agent.step, gamma) * agent_reward).sum() / agent.num_episodes
+    loss = agent_return - expert_return
+    metrics = {
+        "reward_loss": float(loss.detach()),
+        "reward_expert_mean": float(expert_reward.detach().mean()),
+        "reward_agent_mean": float(agent_reward.detach().mean()),
+    }
+    return loss, metrics
+
+
+def feature_rmse(expert_obs: torch.Tensor, agent_obs: torch.Tensor) -> float:
+    """RMSE between the mean expert and the mean agent feature vector (the paper's feature-matching figure)."""
+    return float(torch.sqrt(torch.mean((expert_obs.mean(dim=0) - agent_obs.mean(dim=0)) ** 2)))

@@ -1,0 +1,105 @@
+"""The learned reward R_theta(s) with its optimiser: relabelling and the two IRL update rules."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from distributed_irl.algos.replay_irl import det_medirl_loss, expert_log_density, feature_rmse, replay_irl_loss
+from distributed_irl.config import IRLConfig
+from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.reward import RewardNet
+from distributed_irl.types import EpisodeBatch
+
+
+def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
+    """numpy EpisodeBatch -> torch (float32 obs/actions, int64 indices)."""
+    return EpisodeBatch(
+        obs=torch.as_tensor(np.asarray(batch.obs), dtype=torch.float32),
+        action=torch.as_tensor(np.asarray(batch.action), dtype=torch.float32),
+        step=torch.as_tensor(np.asarray(batch.step), dtype=torch.int64),
+        episode=torch.as_tensor(np.asarray(batch.episode), dtype=torch.int64),
+        num_episodes=int(batch.num_episodes),
+    )
+
+
+class RewardModel:
+    """State-only reward net, AdamW and ExponentialLR (stepped after every update)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: IRLConfig, seed: int) -> None:
+        self.cfg = cfg
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            self.net = RewardNet(obs_dim, cfg.hidden_sizes, cfg.output)
+        self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.lr_decay)
+        self.log_expert_density = expert_log_density(cfg.sigma_t, action_dim)
+        self.num_updates = 0
+
+    @torch.no_grad()
+    def relabel(self, next_obs: np.ndarray | torch.Tensor) -> np.ndarray:
+        """(B,) float32 rewards R_theta(s_{t+1}) with the current weights."""
+        return self.net(torch.as_tensor(next_obs, dtype=torch.float32)).numpy()
+
+    def _step(self, loss: torch.Tensor) -> float:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        self.num_updates += 1
+        return float(self.scheduler.get_last_lr()[0])
+
+    def update_replay_irl(
+        self, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
+    ) -> dict[str, float]:
+        """One ReplayIRL step on n_E expert and n_B replay episodes (numpy batches)."""
+        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        with torch.no_grad():
+            agent_log_prob = policy.log_prob(agent_t.obs, agent_t.action)
+        loss, metrics = replay_irl_loss(
+            self.net(expert_t.obs),
+            expert_t,
+            self.net(agent_t.obs),
+            agent_t,
+            agent_log_prob,
+            self.log_expert_density,
+            self.cfg.gamma,
+            self.cfg.discount,
+        )
+        metrics["reward_lr"] = self._step(loss)
+        metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
+        metrics["agent_log_prob_mean"] = float(agent_log_prob.mean())
+        return metrics
+
+    def update_det_medirl(self, expert: EpisodeBatch, agent: EpisodeBatch) -> dict[str, float]:
+        """One det-MEDIRL batch gradient step on expert and freshly rolled-out episodes."""
+        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        loss, metrics = det_medirl_loss(
+            self.net(expert_t.obs), expert_t, self.net(agent_t.obs), agent_t, self.cfg.gamma
+        )
+        metrics["reward_lr"] = self._step(loss)
+        metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
+        return metrics
+
+    def weights(self) -> dict[str, np.ndarray]:
+        """numpy copies of the reward net's parameters, for broadcasting."""
+        return {k: v.detach().cpu().numpy().copy() for k, v in self.net.state_dict().items()}
+
+    def load_weights(self, weights: dict[str, np.ndarray]) -> None:
+        self.net.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.num_updates = int(state["num_updates"])

@@ -1,0 +1,355 @@
+"""Soft actor-critic with automatic temperature (Haarnoja et al. 2018b, arXiv 1812.05905); no ray, no I/O.
+
+The losses are module-level functions returning `(loss, metrics)` (STYLE.md §4); `SAC` only adds the
+networks, AdamW optimisers, ExponentialLR schedulers and the update order around them:
+
+    critic step (Eq. 5-6) -> actor step (Eq. 7) -> temperature step (Eq. 18) -> Polyak (tau) -> lr decay.
+
+The actor step differentiates through the critic with the critic's parameters frozen
+(`requires_grad_(False)` for the duration of the actor backward), so no gradient is computed for,
+or accumulated into, the critic; only the actor optimiser steps. Rewards come in the batch: the
+caller relabels them (ReplayIRL) before `update`.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from distributed_irl.config import SACConfig
+from distributed_irl.nets.critic import TwinQ
+from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
+from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.types import TransitionBatch
+
+_FLOAT_FIELDS = ("obs", "action", "reward", "next_obs")
+_BOOL_FIELDS = ("terminated", "truncated")
+_INT_FIELDS = ("step", "episode_id", "policy_version")
+
+
+def to_tensor_batch(batch: TransitionBatch, device: torch.device | str = "cpu") -> TransitionBatch:
+    """Convert every field of a batch (numpy arrays or tensors) to tensors on `device`.
+
+    Args:
+        batch: obs/action/reward/next_obs become float32, terminated/truncated bool, and
+            step/episode_id/policy_version int64. A None field stays None.
+        device: where the tensors go.
+
+    Returns:
+        A TransitionBatch of tensors; numpy inputs of the right dtype on CPU share memory.
+    """
+    dtypes = {
+        **dict.fromkeys(_FLOAT_FIELDS, torch.float32),
+        **dict.fromkeys(_BOOL_FIELDS, torch.bool),
+        **dict.fromkeys(_INT_FIELDS, torch.int64),
+    }
+    return TransitionBatch(
+        **{
+            name: None if value is None else torch.as_tensor(value, dtype=dtypes[name], device=device)
+            for name, value in batch._asdict().items()
+        }
+    )
+
+
+def td_target(
+    q_target: TwinQ,
+    policy: TanhGaussianPolicy,
+    batch: TransitionBatch,
+    gamma: float,
+    alpha: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Soft TD target y = r + gamma * (1 - terminated) * (min_i Q'_i(s', a') - alpha * log pi(a'|s')), a' ~ pi(.|s').
+
+    Eq. 3 and 5 of arXiv 1812.05905 with the clipped double-Q minimum. Only `terminated` stops
+    bootstrapping; a truncated transition bootstraps like any other. Computed without gradient.
+
+    Args:
+        q_target: target twin critic.
+        policy: current policy, sampled at s'.
+        batch: tensor batch; uses reward (B,), next_obs (B, F), terminated (B,) bool.
+        gamma: discount.
+        alpha: temperature (a float: no gradient flows into it).
+        generator: source of the next-action noise.
+
+    Returns:
+        (B,) float32 targets.
+    """
+    with torch.no_grad():
+        next_action, next_log_prob = policy.sample(batch.next_obs, generator)
+        q1, q2 = q_target(batch.next_obs, next_action)
+        soft_value = torch.minimum(q1, q2) - alpha * next_log_prob
+        return batch.reward + gamma * (~batch.terminated).to(soft_value.dtype) * soft_value
+
+
+def critic_loss(
+    q: TwinQ,
+    q_target: TwinQ,
+    policy: TanhGaussianPolicy,
+    batch: TransitionBatch,
+    gamma: float,
+    alpha: float,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Soft Bellman residual of both critics, J_Q = sum_i 0.5 * E[(Q_i(s, a) - y)^2] (Eq. 5 of arXiv 1812.05905).
+
+    Gradients reach only `q`: the target y comes from `td_target` under no_grad.
+
+    Args:
+        q: online twin critic.
+        q_target: target twin critic.
+        policy: current policy (for a' ~ pi(.|s')).
+        batch: tensor batch (see `to_tensor_batch`).
+        gamma: discount.
+        alpha: temperature.
+        generator: source of the next-action noise.
+
+    Returns:
+        loss: scalar tensor.
+        metrics: critic_loss, q_mean (mean of Q_1 and Q_2 on the batch actions), q_target_mean.
+    """
+    target = td_target(q_target, policy, batch, gamma, alpha, generator)
+    q1, q2 = q(batch.obs, batch.action)
+    loss = 0.5 * ((q1 - target).square().mean() + (q2 - target).square().mean())
+    metrics = {
+        "critic_loss": loss.item(),
+        "q_mean": 0.5 * (q1.mean().item() + q2.mean().item()),
+        "q_target_mean": target.mean().item(),
+    }
+    return loss, metrics
+
+
+def actor_loss(
+    policy: TanhGaussianPolicy,
+    q: TwinQ,
+    batch: TransitionBatch,
+    alpha: float,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+    """Policy loss J_pi = E_s E_{a~pi}[alpha * log pi(a|s) - min_i Q_i(s, a)] (Eq. 7 of arXiv 1812.05905).
+
+    The action is reparameterised, so the gradient flows through `q` into the policy. Whether the
+    critic's parameters collect gradient too is the caller's choice (`SAC.update` freezes them).
+
+    Args:
+        policy: the policy being trained.
+        q: online twin critic.
+        batch: tensor batch; uses obs (B, F).
+        alpha: temperature.
+        generator: source of the action noise.
+
+    Returns:
+        loss: scalar tensor.
+        log_prob: (B,) float32 log pi(a|s) of the sampled actions, detached, for `alpha_loss`.
+        metrics: actor_loss, log_prob_mean, entropy (= -log_prob_mean, a one-sample estimate).
+    """
+    action, log_prob = policy.sample(batch.obs, generator)
+    q1, q2 = q(batch.obs, action)
+    loss = (alpha * log_prob - torch.minimum(q1, q2)).mean()
+    log_prob_mean = log_prob.mean().item()
+    metrics = {"actor_loss": loss.item(), "log_prob_mean": log_prob_mean, "entropy": -log_prob_mean}
+    return loss, log_prob.detach(), metrics
+
+
+def alpha_loss(
+    log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """Temperature loss J(alpha) = E[-log alpha * (log pi(a|s) + H_target)] (Eq. 18 of arXiv 1812.05905).
+
+    Parameterised by log alpha (as softlearning and acme do). When the entropy -log pi is below the
+    target the bracket is positive, so descending the loss raises alpha.
+
+    Args:
+        log_alpha: scalar tensor with requires_grad.
+        log_prob: (B,) log pi of fresh policy samples; detached here regardless.
+        target_entropy: H_target, -dim(A) by default.
+
+    Returns:
+        loss: scalar tensor (gradient only into log_alpha).
+        metrics: alpha_loss.
+    """
+    loss = -(log_alpha * (log_prob + target_entropy).detach()).mean()
+    return loss, {"alpha_loss": loss.item()}
+
+
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """In place, target <- (1 - tau) * target + tau * source for every parameter; buffers are copied.
+
+    Args:
+        target: module overwritten in place (same architecture as source).
+        source: module read.
+        tau: Polyak factor in (0, 1].
+    """
+    with torch.no_grad():
+        for target_param, source_param in zip(target.parameters(), source.parameters(), strict=True):
+            target_param.mul_(1.0 - tau).add_(source_param, alpha=tau)
+        for target_buffer, source_buffer in zip(target.buffers(), source.buffers(), strict=True):
+            target_buffer.copy_(source_buffer)
+
+
+@contextmanager
+def _frozen(module: nn.Module) -> Iterator[None]:
+    """Parameters of `module` do not require grad inside the block (gradients still flow through it)."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class SAC:
+    """Networks, optimisers and schedulers of one SAC learner, with a one-gradient-step `update`.
+
+    Optimisers: AdamW (lr, weight_decay) on the policy and on both critics; Adam (lr, no weight
+    decay) on log alpha. Each has an ExponentialLR(lr_decay) stepped after every update. The target
+    critic is a deep copy of the critic with requires_grad False.
+
+    Args:
+        obs_dim: observation features F.
+        action_dim: action dimensions A.
+        cfg: SAC hyperparameters.
+        seed: seeds network initialisation and the learner's own noise generator (the global
+            torch RNG is left untouched).
+        device: where the networks live.
+    """
+
+    def __init__(
+        self, obs_dim: int, action_dim: int, cfg: SACConfig, seed: int, device: torch.device | str = "cpu"
+    ) -> None:
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
+        init_seed, noise_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(2))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(init_seed)
+            self.policy = TanhGaussianPolicy(
+                obs_dim, action_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max
+            ).to(self.device)
+            self.q = TwinQ(obs_dim, action_dim, cfg.hidden_sizes).to(self.device)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.log_alpha = torch.tensor(float(np.log(cfg.initial_alpha)), device=self.device, requires_grad=True)
+        self.generator = torch.Generator(device=self.device).manual_seed(noise_seed)
+        self.policy_optimizer = torch.optim.AdamW(self.policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.q_optimizer = torch.optim.AdamW(self.q.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.policy_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.policy_optimizer, cfg.lr_decay)
+        self.q_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.q_optimizer, cfg.lr_decay)
+        self.alpha_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.alpha_optimizer, cfg.lr_decay)
+        self.num_updates = 0
+
+    @property
+    def alpha(self) -> float:
+        """Current temperature exp(log alpha)."""
+        return float(self.log_alpha.detach().exp().item())
+
+    def update(self, batch: TransitionBatch) -> dict[str, float]:
+        """One critic, one actor and one temperature step, then Polyak averaging and lr decay.
+
+        Critic and actor use the temperature from before this update; the actor uses the critic
+        after its step. `batch.reward` is used as given.
+
+        Args:
+            batch: B transitions, numpy arrays or tensors (see `to_tensor_batch`).
+
+        Returns:
+            critic_loss, actor_loss, alpha_loss, alpha (the value used in this update), q_mean,
+            q_target_mean, log_prob_mean, entropy, lr (the value used in this update).
+        """
+        batch = to_tensor_batch(batch, self.device)
+        alpha = self.alpha
+        lr = self.q_optimizer.param_groups[0]["lr"]
+
+        q_loss, q_metrics = critic_loss(
+            self.q, self.q_target, self.policy, batch, self.cfg.gamma, alpha, self.generator
+        )
+        self.q_optimizer.zero_grad(set_to_none=True)
+        q_loss.backward()
+        self.q_optimizer.step()
+
+        with _frozen(self.q):  # the critic only routes dQ/da to the policy
+            pi_loss, log_prob, pi_metrics = actor_loss(self.policy, self.q, batch, alpha, self.generator)
+            self.policy_optimizer.zero_grad(set_to_none=True)
+            pi_loss.backward()
+        self.policy_optimizer.step()
+
+        a_loss, a_metrics = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        a_loss.backward()
+        self.alpha_optimizer.step()
+
+        polyak_update(self.q_target, self.q, self.cfg.tau)
+        for scheduler in (self.policy_scheduler, self.q_scheduler, self.alpha_scheduler):
+            scheduler.step()
+        self.num_updates += 1
+        return {**q_metrics, **pi_metrics, **a_metrics, "alpha": alpha, "lr": lr}
+
+    def act(self, obs: np.ndarray, deterministic: bool = False, generator: torch.Generator | None = None) -> np.ndarray:
+        """Actions for a batch of observations, without gradient.
+
+        Args:
+            obs: (B, F) float32.
+            deterministic: tanh(mean) instead of a sample.
+            generator: noise source on the learner's device; None uses torch's global generator
+                (not the learner's, so acting never shifts the update noise).
+
+        Returns:
+            (B, A) float32 actions in [-1, 1].
+        """
+        with torch.no_grad():
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+            action = self.policy.deterministic(obs_t) if deterministic else self.policy.sample(obs_t, generator)[0]
+        return action.cpu().numpy()
+
+    def policy_state(self) -> dict[str, np.ndarray]:
+        """Numpy copies of the policy's state dict, for broadcasting to rollout workers."""
+        return numpy_state_dict(self.policy)
+
+    def load_policy_state(self, state: dict[str, np.ndarray]) -> None:
+        """Overwrite the policy with arrays from `policy_state` (optimiser state is kept)."""
+        load_numpy_state_dict(self.policy, state)
+
+    def state_dict(self) -> dict[str, Any]:
+        """A deep-copied snapshot of all state: nets, target critic, log alpha, optimisers, schedulers,
+        update counter and the noise generator, so a loaded learner continues bit-identically."""
+        return copy.deepcopy(
+            {
+                "policy": self.policy.state_dict(),
+                "q": self.q.state_dict(),
+                "q_target": self.q_target.state_dict(),
+                "log_alpha": self.log_alpha.detach(),
+                "policy_optimizer": self.policy_optimizer.state_dict(),
+                "q_optimizer": self.q_optimizer.state_dict(),
+                "alpha_optimizer": self.alpha_optimizer.state_dict(),
+                "policy_scheduler": self.policy_scheduler.state_dict(),
+                "q_scheduler": self.q_scheduler.state_dict(),
+                "alpha_scheduler": self.alpha_scheduler.state_dict(),
+                "num_updates": self.num_updates,
+                "generator": self.generator.get_state(),
+            }
+        )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore everything `state_dict` saved (deep-copied, so `state` is never aliased)."""
+        state = copy.deepcopy(state)
+        self.policy.load_state_dict(state["policy"])
+        self.q.load_state_dict(state["q"])
+        self.q_target.load_state_dict(state["q_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        self.q_optimizer.load_state_dict(state["q_optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        self.policy_scheduler.load_state_dict(state["policy_scheduler"])
+        self.q_scheduler.load_state_dict(state["q_scheduler"])
+        self.alpha_scheduler.load_state_dict(state["alpha_scheduler"])
+        self.num_updates = int(state["num_updates"])
+        self.generator.set_state(state["generator"].cpu())

@@ -1,0 +1,83 @@
+"""Run whole episodes of the crowd core with a given policy: fresh roll-outs and evaluation."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.types import EpisodeBatch
+
+
+def select(state: CrowdState, index: np.ndarray) -> CrowdState:
+    """The episodes of `state` at `index` (a sub-batch)."""
+    return CrowdState(**{name: getattr(state, name)[index] for name in CrowdState.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """E complete episodes run side by side."""
+
+    episodes: EpisodeBatch
+    """The states at which the policy acted, with its actions."""
+    num_env_steps: int
+    """Environment steps taken, summed over the episodes."""
+    pedestrians: np.ndarray
+    """(E,) the replaced pedestrians."""
+    terminated: np.ndarray
+    """(E,) bool: reached the goal."""
+    num_collisions: np.ndarray
+    """(E,) int64 steps in collision."""
+    length: np.ndarray
+    """(E,) int64 steps until the episode ended."""
+
+    @property
+    def success(self) -> np.ndarray:
+        """(E,) bool: goal reached without a collision (the paper's success)."""
+        return self.terminated & (self.num_collisions == 0)
+
+
+def run_episodes(core: CrowdCore, pedestrians: np.ndarray, act: Callable[[np.ndarray], np.ndarray]) -> Rollouts:
+    """Roll out one episode per pedestrian to its end, stepping the unfinished ones together.
+
+    Args:
+        act: maps (B, F) float32 observations to (B, 2) actions in [-1, 1].
+    """
+    pedestrians = np.asarray(pedestrians, dtype=np.int64)
+    num = len(pedestrians)
+    state, obs = core.reset(pedestrians)
+    features = obs.features
+    alive = np.arange(num)
+    obs_chunks, action_chunks, episode_chunks, step_chunks = [], [], [], []
+    terminated = np.zeros(num, bool)
+    collisions = np.zeros(num, np.int64)
+    length = np.zeros(num, np.int64)
+    while len(alive):
+        action = np.asarray(act(features), dtype=np.float32)
+        obs_chunks.append(features)
+        action_chunks.append(action)
+        episode_chunks.append(alive)
+        step_chunks.append(state.step.copy())
+        state, obs = core.step(state, action)
+        done = obs.terminated | obs.truncated
+        if np.any(done):
+            ended = alive[done]
+            terminated[ended] = obs.terminated[done]
+            collisions[ended] = state.num_collisions[done]
+            length[ended] = state.step[done]
+            keep = np.flatnonzero(~done)
+            alive, state, features = alive[keep], select(state, keep), obs.features[keep]
+        else:
+            features = obs.features
+    episode = np.concatenate(episode_chunks)
+    order = np.argsort(episode, kind="stable")  # episode-major, steps in order
+    batch = EpisodeBatch(
+        obs=np.concatenate(obs_chunks)[order],
+        action=np.concatenate(action_chunks)[order],
+        step=np.concatenate(step_chunks)[order],
+        episode=episode[order],
+        num_episodes=num,
+    )
+    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length)

@@ -1,0 +1,113 @@
+"""Tanh-squashed Gaussian policy of SAC in the normalised action space [-1, 1]; no ray.
+
+The log-density of a = tanh(u), u ~ N(mean, std), is the change of variables (Appendix C of
+Haarnoja et al. 2018a, arXiv 1801.01290, Eq. 21):
+
+    log pi(a|s) = sum_i [ log N(u_i; mean_i, std_i) - log(1 - tanh(u_i)^2) ],
+
+with log(1 - tanh(u)^2) written as 2 * (log 2 - u - softplus(-2u)), which stays finite where
+tanh(u) rounds to +-1. No action scale is applied: the env maps [-1, 1] to physical units.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from distributed_irl.nets.mlp import make_mlp
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+_LOG_2 = math.log(2.0)
+ACTION_CLIP = 1.0 - 1e-6
+"""Given actions are clipped to +-ACTION_CLIP before atanh in `TanhGaussianPolicy.log_prob`."""
+
+
+def _log_tanh_jacobian(u: torch.Tensor) -> torch.Tensor:
+    """log(1 - tanh(u)^2) elementwise, in the stable form 2 * (log 2 - u - softplus(-2u))."""
+    return 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))
+
+
+class TanhGaussianPolicy(nn.Module):
+    """pi(a|s): an MLP gives mean and log std of u; the action is tanh(u).
+
+    Args:
+        obs_dim: observation features F.
+        action_dim: action dimensions A.
+        hidden_sizes: hidden widths of the MLP (ReLU).
+        log_std_min: lower clamp of log std.
+        log_std_max: upper clamp of log std.
+    """
+
+    def __init__(
+        self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int], log_std_min: float, log_std_max: float
+    ) -> None:
+        super().__init__()
+        self.action_dim = action_dim
+        self.log_std_min = log_std_min
+        self.log_std_max = log_std_max
+        self.net = make_mlp(obs_dim, hidden_sizes, 2 * action_dim)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Parameters of the pre-squash Gaussian.
+
+        Args:
+            obs: (B, F) float32.
+
+        Returns:
+            (mean, log_std), each (B, A) float32; log_std clamped to [log_std_min, log_std_max].
+        """
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised sample a = tanh(mean + std * eps) and its log-density.
+
+        Gradients flow into the policy through both outputs.
+
+        Args:
+            obs: (B, F) float32.
+            generator: source of eps (on obs's device); None uses torch's global generator.
+
+        Returns:
+            action: (B, A) float32 in [-1, 1].
+            log_prob: (B,) float32 log pi(a|s), summed over action dims, tanh Jacobian included.
+        """
+        mean, log_std = self(obs)
+        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+        u = mean + log_std.exp() * eps
+        log_prob = (-0.5 * eps.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Log-density of given actions, e.g. stored ones re-scored by the IRL reward learner.
+
+        The action is clipped to +-ACTION_CLIP before atanh, so saturated actions get a large but
+        finite density. Call under `torch.no_grad()` when no gradient into the policy is wanted.
+
+        Args:
+            obs: (B, F) float32.
+            action: (B, A) float32 in [-1, 1].
+
+        Returns:
+            (B,) float32 log pi(a|s), summed over action dims, tanh Jacobian included.
+        """
+        mean, log_std = self(obs)
+        u = torch.atanh(action.clamp(-ACTION_CLIP, ACTION_CLIP))
+        z = (u - mean) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """Evaluation action tanh(mean) (not the raw mean: the authors' eval_action bug, §6).
+
+        Args:
+            obs: (B, F) float32.
+
+        Returns:
+            (B, A) float32 in [-1, 1].
+        """
+        mean, _ = self(obs)
+        return torch.tanh(mean)

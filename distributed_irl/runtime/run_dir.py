@@ -1,0 +1,142 @@
+"""Run directories: resolved config and commit, metrics (JSONL + TensorBoard), atomic checkpoints.
+
+Layout of `runs/<name>/`:
+    config.yaml            the resolved config (`distributed-irl train --config` reads it back)
+    run.json               git commit, start time, command line
+    metrics.jsonl          one JSON object per logging step
+    tb/                    TensorBoard event files
+    checkpoints/latest     name of the newest complete checkpoint folder (replaced atomically)
+    checkpoints/iter-N/    state.pt (weights, optimisers, counters, RNG states) + replay.arrow
+A checkpoint folder is written in full under a temporary name, renamed, and only then named in
+`latest`, so a crash at any point leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from distributed_irl.config import ExperimentConfig, load_config, save_config
+from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
+
+
+def git_commit() -> str:
+    """The commit of the working directory's repository, with '-dirty' if it has changes; 'unknown' outside git."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=5).stdout
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True, timeout=5).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha.strip() + ("-dirty" if dirty.strip() else "")
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        handle.write(text)
+    os.replace(tmp, path)
+
+
+def create_run_dir(cfg: ExperimentConfig) -> Path:
+    """Make `runs/<name>/` with config.yaml and run.json; refuses to reuse a directory that holds a run."""
+    name = cfg.train.name or f"{cfg.train.algo}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run_dir = Path(cfg.train.runs_dir) / name
+    if (run_dir / "config.yaml").exists():
+        raise FileExistsError(
+            f"{run_dir}: already holds a run; continue it with --resume {run_dir} or pick another train.name"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, run_dir / "config.yaml")
+    info = {"git_commit": git_commit(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": sys.argv}
+    _write_text_atomic(run_dir / "run.json", json.dumps(info, indent=2) + "\n")
+    return run_dir
+
+
+def load_run_config(run_dir: str | Path) -> ExperimentConfig:
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir}: not a run directory (no config.yaml)")
+    return load_config(path)
+
+
+class MetricsLogger:
+    """Appends metric dicts to metrics.jsonl and to TensorBoard, keyed by iteration."""
+
+    def __init__(self, run_dir: Path, resume_iteration: int | None = None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.path = run_dir / "metrics.jsonl"
+        if resume_iteration is not None and self.path.exists():
+            # Drop lines logged after the checkpoint: the resumed run logs them again.
+            kept = [
+                line
+                for line in self.path.read_text().splitlines()
+                if line and json.loads(line)["iteration"] <= resume_iteration
+            ]
+            _write_text_atomic(self.path, "".join(line + "\n" for line in kept))
+        self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
+
+    def log(self, metrics: dict[str, Any]) -> None:
+        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
+        with self.path.open("a") as handle:
+            handle.write(json.dumps(clean) + "\n")
+        step = int(metrics["iteration"])
+        for key, value in metrics.items():
+            if key != "iteration" and isinstance(value, (int, float)) and math.isfinite(value):
+                self.writer.add_scalar(key, value, step)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
+    path = Path(run_dir) / "metrics.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+
+
+def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], replay: EpisodeReplay | None) -> Path:
+    """Write checkpoints/iter-N/ in full, then point checkpoints/latest at it and drop older ones."""
+    root = run_dir / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"iter-{iteration:09d}"
+    staging = Path(tempfile.mkdtemp(dir=root, prefix=".staging-"))
+    try:
+        torch.save(state, staging / "state.pt")
+        if replay is not None:
+            save_replay(replay, staging / "replay.arrow")
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(staging, final)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    _write_text_atomic(root / "latest", final.name + "\n")
+    for old in root.glob("iter-*"):
+        if old != final:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    pointer = Path(run_dir) / "checkpoints" / "latest"
+    if not pointer.exists():
+        return None
+    folder = pointer.parent / pointer.read_text().strip()
+    return folder if (folder / "state.pt").exists() else None
+
+
+def load_checkpoint(folder: Path) -> tuple[dict[str, Any], EpisodeReplay | None]:
+    """State (loaded with weights_only=True) and replay snapshot of a checkpoint folder."""
+    state = torch.load(folder / "state.pt", weights_only=True)
+    replay_path = folder / "replay.arrow"
+    return state, (load_replay(replay_path) if replay_path.exists() else None)

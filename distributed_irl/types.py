@@ -1,0 +1,50 @@
+"""Data passed between components: named tuples of arrays with a leading batch axis."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+
+class TransitionBatch(NamedTuple):
+    """B transitions (s, a, r, s'). Fields are numpy arrays or, inside a learner, torch tensors.
+
+    `terminated` and `truncated` stay apart all the way to the TD target: only `terminated`
+    stops bootstrapping.
+    """
+
+    obs: Any
+    """(B, F) float32 observation s_t."""
+    action: Any
+    """(B, A) float32 action a_t in [-1, 1]."""
+    reward: Any
+    """(B,) float32 reward r_t (the env's, or relabelled by a learned reward)."""
+    next_obs: Any
+    """(B, F) float32 observation s_{t+1}."""
+    terminated: Any
+    """(B,) bool: s_{t+1} is terminal (goal reached)."""
+    truncated: Any
+    """(B,) bool: the episode was cut after s_{t+1} (time or data ran out)."""
+    step: Any
+    """(B,) int64 index t of the transition within its episode."""
+    episode_id: Any
+    """(B,) int64 id of the episode the transition belongs to."""
+    policy_version: Any
+    """(B,) int64 version of the policy weights that chose the action."""
+
+
+class EpisodeBatch(NamedTuple):
+    """E whole episodes flattened step after step (numpy arrays or torch tensors).
+
+    Step k of the flat arrays belongs to episode `episode[k]` (0..E-1) at time `step[k]`.
+    """
+
+    obs: Any
+    """(M, F) float32 states s_t at which an action was taken."""
+    action: Any
+    """(M, A) float32 actions a_t (zeros for experts, whose actions are not observed)."""
+    step: Any
+    """(M,) int64 time index t within the episode, from 0."""
+    episode: Any
+    """(M,) int64 which of the E episodes the step belongs to."""
+    num_episodes: int
+    """E."""

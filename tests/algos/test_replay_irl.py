@@ -1,0 +1,130 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from distributed_irl.algos.replay_irl import det_medirl_loss, expert_log_density, feature_rmse, replay_irl_loss
+from distributed_irl.algos.reward_model import RewardModel
+from distributed_irl.config import IRLConfig
+from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.types import EpisodeBatch
+
+
+def episodes(lengths: list[int], obs: torch.Tensor | None = None) -> EpisodeBatch:
+    step = torch.cat([torch.arange(n) for n in lengths])
+    episode = torch.cat([torch.full((n,), i) for i, n in enumerate(lengths)])
+    total = int(sum(lengths))
+    return EpisodeBatch(
+        obs=obs if obs is not None else torch.zeros(total, 1),
+        action=torch.zeros(total, 2),
+        step=step,
+        episode=episode,
+        num_episodes=len(lengths),
+    )
+
+
+def softplus(x: float) -> float:
+    return math.log1p(math.exp(x))
+
+
+def test_expert_log_density_is_the_gaussian_constant() -> None:
+    assert expert_log_density(1.0, 1) == -0.5 * math.log(2 * math.pi)
+    assert abs(expert_log_density(0.089, 2) - 3.0) < 0.01  # NOTES §4.3 item 6: about 1.5 per dimension
+
+
+def test_replay_irl_loss_matches_its_closed_form() -> None:
+    gamma, log_pe = 0.9, 1.2
+    expert, agent = episodes([2, 1]), episodes([1, 2])
+    r_expert = torch.tensor([0.5, -1.0, 2.0])
+    r_agent = torch.tensor([0.3, 0.1, -0.4])
+    log_pi = torch.tensor([-0.5, 0.2, 1.0])
+    loss, metrics = replay_irl_loss(r_expert, expert, r_agent, agent, log_pi, log_pe, gamma, "logit")
+    # Expert steps t = 0, 1 | 0; agent steps t = 0 | 0, 1.
+    e_logits = [0.5 - log_pe, gamma * -1.0 - log_pe, 2.0 - log_pe]
+    a_logits = [0.3 + 0.5, 0.1 - 0.2, gamma * -0.4 - 1.0]
+    expected = sum(softplus(-x) for x in e_logits) / 2 + sum(softplus(x) for x in a_logits) / 2
+    assert abs(float(loss) - expected) < 1e-6
+    assert abs(metrics["discriminator_expert"] - np.mean([1 / (1 + math.exp(-x)) for x in e_logits])) < 1e-6
+
+    # The likelihood variant weighs each step's log-likelihood by gamma^t instead.
+    loss2, _ = replay_irl_loss(r_expert, expert, r_agent, agent, log_pi, log_pe, gamma, "likelihood")
+    e2 = [(1, 0.5 - log_pe), (gamma, -1.0 - log_pe), (1, 2.0 - log_pe)]
+    a2 = [(1, 0.3 + 0.5), (1, 0.1 - 0.2), (gamma, -0.4 - 1.0)]
+    expected2 = sum(w * softplus(-x) for w, x in e2) / 2 + sum(w * softplus(x) for w, x in a2) / 2
+    assert abs(float(loss2) - expected2) < 1e-6
+
+
+def test_replay_irl_gradient_raises_expert_and_lowers_replay_rewards() -> None:
+    r_expert = torch.zeros(4, requires_grad=True)
+    r_agent = torch.zeros(4, requires_grad=True)
+    loss, _ = replay_irl_loss(r_expert, episodes([4]), r_agent, episodes([4]), torch.zeros(4), 0.0, 0.99)
+    loss.backward()
+    assert r_expert.grad is not None and r_agent.grad is not None
+    assert torch.all(r_expert.grad < 0)  # descent raises R on expert states
+    assert torch.all(r_agent.grad > 0)  # and lowers it on replay states
+    # Later steps carry less signal: gamma^t inside the logit.
+    assert torch.all(r_expert.grad[1:].abs() < r_expert.grad[:-1].abs())
+
+
+def test_groups_are_averaged_per_episode_not_over_the_union() -> None:
+    # Doubling the number of identical replay episodes leaves the loss unchanged.
+    r_e = torch.tensor([1.0, 1.0])
+    one, _ = replay_irl_loss(r_e, episodes([2]), torch.tensor([0.0, 0.0]), episodes([2]), torch.zeros(2), 0.0, 1.0)
+    two, _ = replay_irl_loss(r_e, episodes([2]), torch.zeros(4), episodes([2, 2]), torch.zeros(4), 0.0, 1.0)
+    assert abs(float(one) - float(two)) < 1e-6
+
+
+def test_det_medirl_loss_and_gradient() -> None:
+    gamma = 0.5
+    r_expert = torch.tensor([1.0, 2.0, 3.0], requires_grad=True)
+    r_agent = torch.tensor([4.0, 5.0], requires_grad=True)
+    loss, _ = det_medirl_loss(r_expert, episodes([2, 1]), r_agent, episodes([2]), gamma)
+    expected = (4.0 + 0.5 * 5.0) / 1 - ((1.0 + 0.5 * 2.0) + 3.0) / 2
+    assert abs(float(loss.detach()) - expected) < 1e-6
+    loss.backward()
+    torch.testing.assert_close(r_expert.grad, torch.tensor([-0.5, -0.25, -0.5]))
+    torch.testing.assert_close(r_agent.grad, torch.tensor([1.0, 0.5]))
+
+
+def test_feature_rmse() -> None:
+    expert = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+    agent = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+    assert abs(feature_rmse(expert, agent) - math.sqrt((0.25 + 0.25) / 2)) < 1e-6
+
+
+def _one_hot_states(rng: np.random.Generator, num: int, preferred: float) -> np.ndarray:
+    """States with 4 binary features; feature 0 is on with probability `preferred`."""
+    obs = (rng.random((num, 4)) < 0.5).astype(np.float32)
+    obs[:, 0] = rng.random(num) < preferred
+    return obs
+
+
+def test_reward_learner_ranks_the_expert_feature_higher() -> None:
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    cfg = IRLConfig(hidden_sizes=(32, 32), lr=3e-3, gamma=0.99)
+    model = RewardModel(4, 2, cfg, seed=0)
+    policy = TanhGaussianPolicy(4, 2, (16,), -20.0, 2.0)
+    lengths = [20] * 16
+
+    def batch(preferred: float) -> EpisodeBatch:
+        total = sum(lengths)
+        return EpisodeBatch(
+            obs=_one_hot_states(rng, total, preferred),
+            action=rng.uniform(-0.9, 0.9, size=(total, 2)).astype(np.float32),
+            step=np.concatenate([np.arange(n) for n in lengths]),
+            episode=np.repeat(np.arange(len(lengths)), lengths),
+            num_episodes=len(lengths),
+        )
+
+    for _ in range(150):
+        metrics = model.update_replay_irl(batch(0.9), batch(0.1), policy)
+    on = np.array([[1, 0, 0, 0], [1, 1, 1, 1]], np.float32)
+    off = np.array([[0, 0, 0, 0], [0, 1, 1, 1]], np.float32)
+    assert np.all(model.relabel(on) > model.relabel(off) + 0.5)
+    assert metrics["discriminator_expert"] > metrics["discriminator_agent"]
+    assert model.num_updates == 150
+    lr = cfg.lr * cfg.lr_decay**150
+    assert abs(model.scheduler.get_last_lr()[0] - lr) < 1e-12

@@ -1,0 +1,125 @@
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from distributed_irl.cli import main
+from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, read_metrics
+from distributed_irl.runtime.serial import SerialTrainer, train_serial
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = [
+    "sac.hidden_sizes=[32, 32]",
+    "sac.batch_size=32",
+    "irl.hidden_sizes=[16, 16]",
+    "irl.num_expert_episodes=2",
+    "irl.num_agent_episodes=2",
+    "env.max_steps=60",
+    "train.warmup_steps=100",
+    "train.log_every=50",
+    "train.checkpoint_every=100",
+    "train.iterations=300",
+]
+
+
+def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path, *extra: str) -> ExperimentConfig:
+    cfg = load_config(REPO / "configs" / "quickstart.yaml", [*TINY, f"train.runs_dir={tmp_path}", *extra])
+    return dataclasses.replace(cfg, data=experiment_cfg.data)
+
+
+def test_serial_run_leaves_a_complete_run_directory(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
+    cfg = tiny_cfg(experiment_cfg, tmp_path, "train.name=full")
+    run_dir, last = train_serial(cfg, progress=False)
+    assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "run.json", "metrics.jsonl", "tb", "checkpoints"}
+    assert load_config(run_dir / "config.yaml") == cfg
+    metrics = read_metrics(run_dir)
+    assert [m["iteration"] for m in metrics] == [50, 100, 150, 200, 250, 300]
+    assert last["env_steps"] == 300 and last["sac_updates"] == 200  # one update per step after 100 warm-up steps
+    assert last["reward_updates"] == pytest.approx(200 / 3, abs=1)  # i_IRL = 3
+    for key in (
+        "critic_loss",
+        "alpha",
+        "reward_expert_mean",
+        "reward_agent_mean",
+        "feature_rmse",
+        "success_rate",
+        "collided_rate",
+    ):
+        assert key in last
+    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    checkpoint = latest_checkpoint(run_dir)
+    assert checkpoint is not None and checkpoint.name == "iter-000000300"
+    state, replay = load_checkpoint(checkpoint)
+    assert replay is not None and len(replay) == 300 and state["iteration"] == 300
+
+
+def test_resume_continues_exactly_where_it_stopped(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
+    straight_dir, straight = train_serial(tiny_cfg(experiment_cfg, tmp_path, "train.name=straight"), progress=False)
+
+    cfg = tiny_cfg(experiment_cfg, tmp_path, "train.name=killed")
+    from distributed_irl.runtime.run_dir import create_run_dir
+
+    run_dir = create_run_dir(cfg)
+    trainer = SerialTrainer(cfg, run_dir, progress=False)
+    logger = MetricsLogger(run_dir)
+    for _ in range(170):  # the driver dies after 170 iterations; the last checkpoint is at 100
+        trainer.iterate()
+        if trainer.iteration % cfg.train.log_every == 0:
+            logger.log(trainer.summary(0.0))
+        if trainer.iteration == 100:
+            trainer.checkpoint()
+    logger.close()
+    assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150]
+    resumed_dir, resumed = train_serial(cfg, resume=run_dir, progress=False)
+    assert resumed_dir == run_dir
+    assert resumed["iteration"] == 300 and resumed["env_steps"] == 300
+    assert resumed["sac_updates"] == straight["sac_updates"] and resumed["reward_updates"] == straight["reward_updates"]
+    a, _ = load_checkpoint(latest_checkpoint(straight_dir))  # type: ignore[arg-type]
+    b, _ = load_checkpoint(latest_checkpoint(run_dir))  # type: ignore[arg-type]
+    for name, tensor in a["sac"]["policy"].items():
+        torch.testing.assert_close(b["sac"]["policy"][name], tensor, rtol=0, atol=0)
+    for name, tensor in a["reward"]["net"].items():
+        torch.testing.assert_close(b["reward"]["net"][name], tensor, rtol=0, atol=0)
+    assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150, 200, 250, 300]  # nothing logged twice
+
+
+def test_cli_train_and_resume(
+    experiment_cfg: ExperimentConfig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["train", "--mode", "serial", "--json", "--config", str(REPO / "configs" / "quickstart.yaml")]
+    overrides = [
+        *TINY,
+        "train.iterations=120",
+        f"train.runs_dir={tmp_path}",
+        "train.name=cli",
+        f"data.cache_dir={experiment_cfg.data.cache_dir}",
+    ]
+    assert main([*args, *overrides]) == 0
+    assert main(["train", "--resume", str(tmp_path / "cli"), "--json"]) == 0  # already at its budget: a no-op
+    assert main([*args, *overrides]) == 2  # the directory holds a run
+    assert "already holds a run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["det_medirl", "sac_handcrafted"])
+def test_baselines_run(experiment_cfg: ExperimentConfig, tmp_path: Path, algo: str) -> None:
+    extra = [
+        f"train.algo={algo}",
+        f"train.name={algo}",
+        "train.iterations=4",
+        "train.log_every=2",
+        "train.det_medirl_env_steps=50",
+    ]
+    if algo == "sac_handcrafted":
+        extra = [f"train.algo={algo}", f"train.name={algo}", "train.iterations=200"]
+    _, last = train_serial(tiny_cfg(experiment_cfg, tmp_path, *extra), progress=False)
+    if algo == "det_medirl":
+        assert last["reward_updates"] == 4
+        # Every env step is counted: 4 x 50 SAC steps plus the roll-outs (2 episodes of at most 60 steps each).
+        assert 200 < last["env_steps"] <= 200 + 4 * 2 * 60
+        assert last["env_steps_per_reward_update"] == last["env_steps"] / 4
+    else:
+        assert last["reward_updates"] == 0 and last["sac_updates"] == 100
