@@ -8,19 +8,21 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
 
 install: $(STAMP)
 
+# The main job (for now serial; later issues move it to local Ray mode with evaluation and a report).
 demo: $(STAMP)
 	$(BIN)/distributed-irl data prepare
 	$(BIN)/distributed-irl data demos --scene students001
-	$(BIN)/distributed-irl bench env
+	$(BIN)/distributed-irl train --config configs/quickstart.yaml --mode serial train.name=quickstart-$$(date +%Y%m%d-%H%M%S)
 
 lint: $(STAMP)
-	$(BIN)/ruff check distributed_irl tests scripts
+	$(BIN)/ruff check distributed_irl tests
+	$(BIN)/ruff format --check distributed_irl tests
+	$(BIN)/mypy
 
 test: lint
 	$(BIN)/python -m pytest -m "not gpu"

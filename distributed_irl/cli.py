@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from distributed_irl.config import ConfigError, ExperimentConfig, load_config
@@ -125,26 +126,47 @@ def cmd_data_demos(args: argparse.Namespace) -> None:
 
 
 def cmd_render(args: argparse.Namespace) -> None:
+    import torch
     from tqdm import tqdm
 
     from distributed_irl.data.scenes import load_scene
     from distributed_irl.envs.crowd_nav import CrowdNavEnv
     from distributed_irl.envs.render import write_video
 
-    cfg = _config(args)
+    policy = None
+    if args.run is not None:
+        from distributed_irl.runtime.run_dir import load_policy
+
+        if args.config is not None:
+            raise CommandError("--run renders with the run's own config.yaml; drop --config")
+        cfg, policy = load_policy(args.run, args.checkpoint)
+        cfg = load_config(Path(args.run) / "config.yaml", args.overrides)
+    else:
+        cfg = _config(args)
     (scene_name,) = _scene_names(cfg, [args.scene])
     env = CrowdNavEnv(load_scene(scene_name, cfg.data), cfg.env, cfg.features, render_mode="rgb_array")
     if not 0 <= args.pedestrian < env.num_pedestrians:
         raise CommandError(
             f"--pedestrian {args.pedestrian} is not in [0, {env.num_pedestrians}) for scene {scene_name}"
         )
-    env.reset(options={"pedestrian": args.pedestrian})
-    frames = [env.render()]
+    obs, _ = env.reset(options={"pedestrian": args.pedestrian})
+
+    def snapshot() -> Any:
+        frame = env.render()
+        assert frame is not None  # render_mode is rgb_array
+        return frame
+
+    frames = [snapshot()]
     info: dict[str, Any] = {}
     with tqdm(total=cfg.env.max_steps, desc="render", unit="step", disable=args.json) as bar:
         while True:
-            _, _, terminated, truncated, info = env.step(env.ground_truth_action())
-            frames.append(env.render())
+            if policy is None:
+                action = env.ground_truth_action()
+            else:
+                with torch.no_grad():
+                    action = policy.deterministic(torch.as_tensor(obs[None])).numpy()[0]
+            obs, _, terminated, truncated, info = env.step(action)
+            frames.append(snapshot())
             bar.update()
             if terminated or truncated:
                 break
@@ -153,7 +175,7 @@ def cmd_render(args: argparse.Namespace) -> None:
         "out": str(path),
         "scene": scene_name,
         "pedestrian": args.pedestrian,
-        "policy": "ground_truth",
+        "policy": "ground_truth" if policy is None else str(args.run),
         "steps": info["step"],
         "reached_goal": bool(terminated),
         "num_collisions": info["num_collisions"],
@@ -168,12 +190,17 @@ def cmd_bench_env(args: argparse.Namespace) -> None:
     _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
 
 
+def cmd_bench_learner(args: argparse.Namespace) -> None:
+    from distributed_irl.bench import bench_learner
+
+    result = bench_learner(_config(args), seconds=args.seconds)
+    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+
+
 # --------------------------------------------------------------------------- train
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from pathlib import Path
-
     from distributed_irl.runtime.serial import train_serial
 
     if args.resume is not None:
@@ -222,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--scene", required=True, help="scene name")
     render.add_argument("--pedestrian", type=int, required=True, help="index of the replaced pedestrian")
     render.add_argument("--out", required=True, help="output file, .mp4 or .gif")
+    render.add_argument(
+        "--run", default=None, help="drive the agent with this run's trained policy (default: ground truth)"
+    )
+    render.add_argument("--checkpoint", default=None, help="checkpoint folder of the run (default: its latest)")
     render.add_argument("--json", action="store_true", help="print JSON")
     _add_config_args(render)
     render.set_defaults(func=cmd_render)
@@ -242,6 +273,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench_env.add_argument("--json", action="store_true", help="print JSON")
     _add_config_args(bench_env)
     bench_env.set_defaults(func=cmd_bench_env)
+    bench_learner = bench.add_parser("learner", help="SAC and reward updates per second on one core (paper sizes)")
+    bench_learner.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
+    bench_learner.add_argument("--json", action="store_true", help="print JSON")
+    _add_config_args(bench_learner)
+    bench_learner.set_defaults(func=cmd_bench_learner)
     return parser
 
 

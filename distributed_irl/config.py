@@ -191,6 +191,7 @@ class FeaturesConfig:
         )
         centres = self.heading_change_centres_deg
         _check(all(a < b for a, b in zip(centres, centres[1:])), "features.heading_change_centres_deg", "must increase")
+        _check(0 <= centres[0] and centres[-1] <= 180, "features.heading_change_centres_deg", "must lie in [0, 180]")
 
 
 @dataclass(frozen=True)
@@ -371,7 +372,7 @@ def _build(tp: Any, value: Any, key: str) -> Any:
         )
         kwargs = {name: _build(hints[name], value[name], f"{key}.{name}" if key else name) for name in value}
         try:
-            return tp(**kwargs)
+            return tp(**kwargs)  # type: ignore[operator]  # tp is a dataclass type here
         except TypeError as exc:  # a required field is missing
             raise ConfigError(f"{key or '<root>'}: {exc}") from None
         except ConfigError as exc:
@@ -397,6 +398,11 @@ def _build(tp: Any, value: Any, key: str) -> Any:
         _check(isinstance(value, dict), key, f"expected a mapping, got {value!r}")
         return {str(k): _build(args[1], v, f"{key}.{k}") for k, v in value.items()}
     if tp is float:
+        if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         _check(ok and math.isfinite(value), key, f"expected a number, got {value!r}")
         return float(value)

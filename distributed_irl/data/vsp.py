@@ -158,7 +158,8 @@ def parse_vsp(path: str | Path) -> VspFile:
     if num_splines < 0:
         raise cursor.error("negative number of splines")
     splines = tuple(_parse_spline(cursor, i + 1) for i in range(num_splines))
-    segments, cylinders = np.zeros((0, 5)), ()
+    segments: np.ndarray = np.zeros((0, 5))
+    cylinders: tuple[CylinderObstacle, ...] = ()
     if not cursor.at_end():
         segments, cylinders = _parse_obstacles(cursor)
     if not cursor.at_end():

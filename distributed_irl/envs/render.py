@@ -114,7 +114,7 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float) -> P
         images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     elif suffix == ".mp4":
         height, width = frames[0].shape[:2]
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (width, height))
         if not writer.isOpened():
             raise ValueError(f"{path}: OpenCV cannot open an MP4 writer here")
         for f in frames:

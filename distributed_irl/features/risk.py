@@ -1,74 +1,76 @@
 """The 80-entry binary risk features of Konar et al. (det-MEDIRL), ported to metres.
 
 This module holds one pure function, `risk_features`, vectorised over a batch of B episodes and N
-pedestrians (no Python loop over either), plus the column layout (`FEATURE_BLOCKS`,
-`feature_dim`, `feature_names`). It imports only numpy: no ray, no torch, and it does no I/O. The
-same function builds the agent's observations and the expert demonstrations, so the two cannot
-drift apart.
+pedestrians (no Python loop over either), and the column layout (`FEATURE_BLOCKS`,
+`feature_dim`, `feature_names`). It imports only numpy and the config: no ray, no torch, and it
+does no I/O. The same function builds the agent's observations and the expert demonstrations, so
+the two cannot drift apart.
 
 Layout (IMPLEMENTATION_NOTES §1.1), with the default 6 speed bins:
 
-=========  ====  ==============  ==========================================================
-columns    size  block           encoding
-=========  ====  ==============  ==========================================================
-0-3        4     heading_error   one-hot, unsigned angle between motion and goal direction
-4-12       9     goal_direction  one-hot over the first 8; column 12 is always 0
-13-17      5     heading_change  one-hot, nearest of 0/20/40/60/80 degrees
-18-65      48    risk            16 sectors x (low, medium, high), one-hot per sector
-66-73      8     intimate        multi-hot, a pedestrian closer than `intimate_radius_m`
-74-79      6     speed           one-hot, equal-width bins over [0, max_speed_mps)
-=========  ====  ==============  ==========================================================
+=======  ====  ==============  ============================================================
+columns  size  block           encoding
+=======  ====  ==============  ============================================================
+0-3      4     heading_error   one-hot: unsigned angle between the motion and the goal
+4-12     9     goal_direction  one-hot over the first 8 (agent-frame direction of the goal);
+                               column 12 is always 0
+13-17    5     heading_change  one-hot: nearest of 0/20/40/60/80 degrees
+18-65    48    risk            16 sectors x (low, medium, high), sector-major, one-hot per
+                               sector; sectors 0-7 inner ring, 8-15 outer ring
+66-73    8     intimate        multi-hot: a pedestrian closer than `intimate_radius_m`
+74-79    6     speed           one-hot: equal-width bins over [0, max_speed_mps)
+=======  ====  ==============  ============================================================
 
-Frames: world vectors are right-handed with angles counter-clockwise from +x. The agent frame's
+Frames: world vectors are right-handed, angles counter-clockwise from +x. The agent frame's
 forward axis is the heading; an angle alpha relative to the heading is CCW-positive, so
 alpha = +pi/2 is LEFT. The 8 directions, in order: 0 forward-left (+pi/4), 1 forward (0),
 2 forward-right (-pi/4), 3 right (-pi/2), 4 back-right (-3pi/4), 5 back (pi), 6 back-left
-(+3pi/4), 7 left (+pi/2); "nearest direction" means the 45-degree sector centred on one of them.
-Risk sectors 0-7 are the inner ring (distance <= inner_radius_m), 8-15 the outer ring.
+(+3pi/4), 7 left (+pi/2); the nearest direction is the 45-degree sector centred on one of them.
 
 Departures from the authors' code (`ranok92/deepirl`, `DroneFeatureRisk_speedv2`) and why:
 
 1. Units: metres and seconds instead of UCY pixels and frames. Radii 0.65 m / 1.0 m are the
-   ReplayIRL paper's; tau_risk = r_int = 0.34 m and 6 speed bins over [0, 1.5) m/s follow the
-   metric port of IMPLEMENTATION_NOTES §1.4. Every constant is a `FeaturesConfig` field.
-2. Frame: world angles are CCW from +x with forward = heading, instead of the original
-   (row, col) image frame with "up" = (-1, 0) and clockwise headings in degrees. Only the frame
-   changes; left and right are the agent's true left and right.
+   ReplayIRL paper's; tau_risk = r_int = 0.34 m and 6 speed bins of 0.25 m/s over [0, 1.5) m/s
+   follow the metric port of IMPLEMENTATION_NOTES §1.4. Every constant is a `FeaturesConfig`
+   field.
+2. Frame: world angles CCW from +x with forward = heading, instead of the original image frame
+   ((row, col), "up" = (-1, 0), clockwise headings in degrees). Only the frame changes; left and
+   right are the agent's true left and right.
 3. Real velocities for the agent AND the pedestrians: the agent's velocity is its displacement
-   over the last step divided by `dt`. The original multiplied a replayed expert's displacement
-   by its speed, so expert "velocities" had magnitude ~speed^2 (§1.4); that quirk is dropped.
-4. Heading error with a (near) zero displacement (|displacement| <= 1e-9 m, also the first step
-   when `agent_prev_pos == agent_pos`) uses the heading direction instead of the displacement.
-   The original's angle function returns 0 for a zero vector, so a stationary agent always read
-   "heading straight at the goal" (bin 0) and, with no history, it assumed the motion was "up".
-5. Goal direction when the goal coincides with the agent (|goal - agent| <= 1e-9 m): "forward".
-   The original took the arg-min over eight all-zero angles, i.e. "forward-left". (The heading
-   error is then bin 0, as in the original.) The heading is taken from `agent_heading`, not
-   from the last displacement, so the original's "speed 0 -> previous heading" rule is implied
-   by whatever the caller passes as heading.
-6. Heading change is the unsigned angle between `agent_prev_heading` and `agent_heading`; with
-   no history the caller passes equal headings, which gives bin 0 as in the original.
-7. Sector look-up is done by sign and magnitude comparisons after a pi/8 rotation instead of an
-   arg-min over arctan2 angles. It is the same nearest-direction rule; only exact ties on a
-   sector boundary (a measure-zero set, unreachable with the original's integer pixels too,
-   since tan(pi/8) is irrational) may fall on the other side. A pedestrian at exactly the
-   agent's position goes to the inner "forward" sector (the original's arg-min gave
-   forward-left).
-8. The miss-distance test is rewritten without trigonometry: |d| |tan phi| < tau is
-   |d|^2 (u x d)^2 < tau^2 (u . d)^2 with u . d > 0, and the "sin" variant (|d| sin phi, the
-   true closest approach, `cfg.miss_distance == "sin"`) is (u x d)^2 < tau^2 |u|^2.
-9. Zero relative velocity (|u| <= 1e-9 m/s) or zero distance counts as HIGH risk. This is the
-   original's behaviour kept on purpose (its angle function returns 0 for a zero vector, which
-   reads as "closing with zero miss distance"); only the exact-zero test becomes a tolerance.
-   A pedestrian without velocity history should be passed with zero velocity (the original
-   treated it as stationary).
-10. Pedestrians can be absent (`ped_mask` False): they are ignored entirely, as are pedestrians
-    at distance >= outer_radius_m (for the risk and the intimate bits alike, as in the original,
-    which only looks at pedestrians kept in the 16 sectors).
+   over the last step divided by `dt`. For replayed experts the original multiplied the
+   displacement by the speed, giving "velocities" of magnitude ~speed^2 (§1.4); not kept.
+4. Heading error with a (near) zero displacement (|displacement| <= 1e-9 m, e.g. the first step,
+   `agent_prev_pos == agent_pos`) measures the goal against the heading direction. The original
+   assumed "up" with no history and, since its angle function returns 0 for a zero vector, read
+   a stationary agent as heading straight at the goal (bin 0).
+5. Goal direction when the goal is exactly on the agent: "forward" (the original's arg-min over
+   eight all-zero angles gave forward-left). Its heading error is then 0 (bin 0), as in the
+   original. The goal direction snaps `agent_heading`; the original's "speed 0 -> previous
+   heading" rule is the caller's business (it passes the heading it keeps).
+6. Heading change is the unsigned angle between `agent_prev_heading` and `agent_heading` (equal
+   headings with no history give bin 0, as in the original). It is binned by comparing cosines
+   with the cosines of the midpoints between centres, so the centres must lie in [0, 180] deg.
+7. Direction look-up: the angle (arctan2) of the vector rotated by (pi/8 - heading), floored to
+   45 degrees, instead of an arg-min over 8 angles. It is the same nearest-direction rule; only
+   exact ties on a boundary (measure zero, and unreachable with the original's integer pixels
+   too, since tan(pi/8) is irrational) may go to the other side. Likewise a heading change
+   exactly on a midpoint goes to the upper bin (the original: lower). A zero vector (goal or
+   pedestrian exactly on the agent) reads as "forward".
+8. Miss distance without trigonometry: |d| |tan phi| < tau is |d| |u x d| < tau (u . d) with
+   u . d > 0; the "sin" variant (`cfg.miss_distance == "sin"`, the true closest approach
+   |d| sin phi) is |u x d| < tau |u| with u . d > 0.
+9. Zero relative velocity (u = 0) or zero distance counts as HIGH risk, the original's
+   behaviour kept on purpose: its angle function returns 0 for a zero vector, i.e. "closing with
+   zero miss distance". It is implemented as a 1e-12 m^2/s bias on u . d, which also reads
+   phi = pi/2 +- 1e-12 as closing. A pedestrian without velocity history should be passed with
+   zero velocity (the original treated it as stationary).
+10. Absent pedestrians (`ped_mask` False) are ignored entirely; so are pedestrians at distance
+    >= outer_radius_m, for the risk and the intimate bits alike (the original also only looked
+    at the pedestrians it had put into the 16 sectors).
 
 Faithful quirks kept: the double snapping of the goal direction (quantisation error up to 45
-degrees), the always-zero column 12, |tan phi| rather than sin phi by default, and the
-heading-error bins being half-open on the left ([e_k, e_{k+1})).
+degrees), the always-zero column 12, |tan phi| rather than sin phi by default, rings split at
+distance <= inner_radius_m, and heading-error bins [0, e0), [e0, e1), [e1, e2), [e2, pi].
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ _SPEED = 74
 _NUM_SECTORS = 16
 
 _EPS_M = 1e-9
-"""Displacements and goal vectors shorter than this (metres) count as zero."""
+"""A displacement shorter than this (metres) counts as no motion (the heading error then uses the heading)."""
 _EPS_DOT = 1e-12
 """Bias (m^2/s) on u . d that makes u = 0 or d = 0 read as phi = 0 (high risk), as in the original."""
 
@@ -277,9 +279,10 @@ def risk_features(
     # Planar vectors are complex numbers x + iy: z * conj(w) holds w . z in its real part and
     # w x z in its imaginary part, and a product with exp(i theta) rotates by theta, so each
     # geometric step is one numpy call on (B,) or (K,) arrays.
-    disp = _as_complex(agent_pos - agent_prev_pos)
+    pos = _as_complex(agent_pos)
+    disp = pos - _as_complex(agent_prev_pos)
     disp_len = np.abs(disp)
-    to_goal = _as_complex(goal - agent_pos)
+    to_goal = _as_complex(goal) - pos
     heading_dir = np.exp(1j * agent_heading)
     binned = np.empty((3, num_envs))  # heading error, heading change, speed; see `_Constants.edges`
 
@@ -305,7 +308,7 @@ def risk_features(
 
     # ------------------------------------------------------------------ pedestrians
     # d = p_agent - p_ped; keep the present pedestrians closer than the outer radius (K of them).
-    d = _as_complex(agent_pos[:, None, :] - ped_pos)
+    d = pos[:, None] - _as_complex(ped_pos)
     dist = np.abs(d)
     kept = ((dist < const.outer) & ped_mask).ravel().nonzero()[0]
     if kept.size == 0:

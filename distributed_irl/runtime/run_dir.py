@@ -27,6 +27,8 @@ from typing import Any
 import torch
 
 from distributed_irl.config import ExperimentConfig, load_config, save_config
+from distributed_irl.features.risk import feature_dim
+from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
 
 
@@ -140,3 +142,19 @@ def load_checkpoint(folder: Path) -> tuple[dict[str, Any], EpisodeReplay | None]
     state = torch.load(folder / "state.pt", weights_only=True)
     replay_path = folder / "replay.arrow"
     return state, (load_replay(replay_path) if replay_path.exists() else None)
+
+
+def load_policy(
+    run_dir: str | Path, checkpoint: str | Path | None = None
+) -> tuple[ExperimentConfig, TanhGaussianPolicy]:
+    """The run's config and its trained policy (a TanhGaussianPolicy) from a checkpoint (default: the latest)."""
+    cfg = load_run_config(run_dir)
+    folder = Path(checkpoint) if checkpoint is not None else latest_checkpoint(run_dir)
+    if folder is None or not (folder / "state.pt").exists():
+        raise FileNotFoundError(f"{run_dir}: no checkpoint to load a policy from")
+    state = torch.load(folder / "state.pt", weights_only=True)
+    sac = cfg.sac
+    policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    policy.load_state_dict(state["sac"]["policy"])
+    policy.eval()
+    return cfg, policy

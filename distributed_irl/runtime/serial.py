@@ -60,7 +60,7 @@ class SerialTrainer:
         scene = load_scene(cfg.env.scene, cfg.data)
         self.env = CrowdNavVectorEnv(cfg.train.num_envs, scene, cfg.env, cfg.features)
         self.obs, _ = self.env.reset(seed=_seed_int(env_seq))
-        obs_dim = self.env.single_observation_space.shape[0]
+        obs_dim = self.env.core.num_features
         self.sac = SAC(obs_dim, ACTION_DIM, cfg.sac, seed=_seed_int(sac_seq))
         irl = cfg.train.algo != "sac_handcrafted"
         self.reward = RewardModel(obs_dim, ACTION_DIM, cfg.irl, seed=_seed_int(reward_seq)) if irl else None

@@ -344,6 +344,45 @@ def test_masked_pedestrian_has_no_effect() -> None:
     np.testing.assert_array_equal(risk_features(**nobody, cfg=CFG, dt=DT), risk_features(**empty, cfg=CFG, dt=DT))
 
 
+def test_pedestrian_on_the_agent() -> None:
+    # Distance 0: the angle is undefined; it reads as high risk, inner forward sector, intimate.
+    feat = scene(agent_vel=(1.0, 0.0), peds=[((0.0, 0.0), (0.0, 0.0))])
+    np.testing.assert_array_equal(risk_levels(feat), expected_levels(k1=HIGH))
+    assert np.flatnonzero(blocks(feat)["intimate"]).tolist() == [FORWARD]
+
+
+def test_input_dtype_layout_and_heading_wrap_do_not_matter() -> None:
+    inputs = random_inputs(np.random.default_rng(6), 48, 20)
+    base = risk_features(**inputs, cfg=CFG, dt=DT)
+    # float32 inputs give the features of their float64 values.
+    as32 = {k: (v.astype(np.float32) if v.dtype == np.float64 else v) for k, v in inputs.items()}
+    as64 = {k: (v.astype(np.float64) if v.dtype == np.float32 else v) for k, v in as32.items()}
+    np.testing.assert_array_equal(risk_features(**as32, cfg=CFG, dt=DT), risk_features(**as64, cfg=CFG, dt=DT))
+    # Non-contiguous views (every other pedestrian of a wider array; Fortran-ordered agents).
+    wide = dict(inputs)
+    for key in ("ped_pos", "ped_vel", "ped_mask"):
+        bigger = np.repeat(inputs[key], 2, axis=1)
+        wide[key] = bigger[:, ::2]
+        assert not wide[key].flags.c_contiguous
+    wide["agent_pos"] = np.asfortranarray(inputs["agent_pos"])
+    np.testing.assert_array_equal(risk_features(**wide, cfg=CFG, dt=DT), base)
+    # Headings are angles: adding whole turns changes nothing.
+    turned = dict(inputs)
+    turned["agent_heading"] = inputs["agent_heading"] + 4 * math.pi
+    turned["agent_prev_heading"] = inputs["agent_prev_heading"] - 2 * math.pi
+    np.testing.assert_array_equal(risk_features(**turned, cfg=CFG, dt=DT), base)
+    # The caller's arrays are not modified.
+    again = random_inputs(np.random.default_rng(6), 48, 20)
+    for key, value in inputs.items():
+        np.testing.assert_array_equal(value, again[key])
+
+
+def test_heading_change_centres_outside_half_turn_are_rejected() -> None:
+    cfg = dataclasses.replace(CFG, heading_change_centres_deg=(0.0, 90.0, 180.0, 270.0, 360.0))
+    with pytest.raises(ValueError, match="heading_change_centres_deg"):
+        risk_features(**random_inputs(np.random.default_rng(7), 2, 3), cfg=cfg, dt=DT)
+
+
 def test_no_pedestrians() -> None:
     inputs = random_inputs(np.random.default_rng(2), 5, 0)
     feat = risk_features(**inputs, cfg=CFG, dt=DT)
