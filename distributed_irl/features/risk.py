@@ -183,9 +183,7 @@ _CHANGE_SHIFT = -5.0
 def _constants(cfg: FeaturesConfig) -> _Constants:
     centres = np.radians(np.asarray(cfg.heading_change_centres_deg, dtype=np.float64))
     midpoints = 0.5 * (centres[1:] + centres[:-1])
-    if not (0.0 <= centres[0] and midpoints[-1] <= math.pi):
-        # The heading-change bins compare cosines, which is only monotonic on [0, pi].
-        raise ValueError(f"heading_change_centres_deg must lie in [0, 180]: {cfg.heading_change_centres_deg}")
+    # The heading-change bins compare cosines, monotonic on [0, pi]: FeaturesConfig keeps the centres there.
     edges = np.concatenate(
         (
             np.asarray(cfg.heading_error_edges_rad, dtype=np.float64) + _ERROR_SHIFT,

@@ -378,9 +378,9 @@ def test_input_dtype_layout_and_heading_wrap_do_not_matter() -> None:
 
 
 def test_heading_change_centres_outside_half_turn_are_rejected() -> None:
-    cfg = dataclasses.replace(CFG, heading_change_centres_deg=(0.0, 90.0, 180.0, 270.0, 360.0))
+    # The bins compare cosines, which only works on [0, 180] degrees: the config refuses the rest.
     with pytest.raises(ValueError, match="heading_change_centres_deg"):
-        risk_features(**random_inputs(np.random.default_rng(7), 2, 3), cfg=cfg, dt=DT)
+        dataclasses.replace(CFG, heading_change_centres_deg=(0.0, 90.0, 180.0, 270.0, 360.0))
 
 
 def test_no_pedestrians() -> None:
