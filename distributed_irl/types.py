@@ -48,3 +48,30 @@ class EpisodeBatch(NamedTuple):
     """(M,) int64 which of the E episodes the step belongs to."""
     num_episodes: int
     """E."""
+
+
+class Weights(NamedTuple):
+    """Network parameters as numpy arrays, tagged with the version (updates so far) that made them."""
+
+    version: int
+    arrays: dict[str, Any]
+
+
+class EpisodeStats(NamedTuple):
+    """How one finished training episode went."""
+
+    success: bool
+    """Goal reached without a collision."""
+    goal_reached: bool
+    num_collisions: int
+    episode_return: float
+    """Sum of the env's (hand-crafted) rewards."""
+    length: int
+
+
+class Chunk(NamedTuple):
+    """What a rollout worker hands over after a `collect` call."""
+
+    transitions: TransitionBatch
+    episodes: list[EpisodeStats]
+    """Episodes that ended inside the chunk."""

@@ -7,7 +7,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from distributed_irl.algos.replay_irl import det_medirl_loss, expert_log_density, feature_rmse, replay_irl_loss
+from distributed_irl.algos.replay_irl import (
+    det_medirl_loss,
+    expert_log_density,
+    feature_rmse,
+    relabel_rewards,
+    replay_irl_loss,
+)
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet
@@ -38,10 +44,9 @@ class RewardModel:
         self.log_expert_density = expert_log_density(cfg.sigma_t, action_dim)
         self.num_updates = 0
 
-    @torch.no_grad()
     def relabel(self, next_obs: np.ndarray | torch.Tensor) -> np.ndarray:
         """(B,) float32 rewards R_theta(s_{t+1}) with the current weights."""
-        return self.net(torch.as_tensor(next_obs, dtype=torch.float32)).numpy()
+        return relabel_rewards(self.net, next_obs)
 
     def _step(self, loss: torch.Tensor) -> float:
         self.optimizer.zero_grad(set_to_none=True)
@@ -82,13 +87,6 @@ class RewardModel:
         metrics["reward_lr"] = self._step(loss)
         metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
         return metrics
-
-    def weights(self) -> dict[str, np.ndarray]:
-        """numpy copies of the reward net's parameters, for broadcasting."""
-        return {k: v.detach().cpu().numpy().copy() for k, v in self.net.state_dict().items()}
-
-    def load_weights(self, weights: dict[str, np.ndarray]) -> None:
-        self.net.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -54,13 +54,13 @@ class CrowdNavVectorEnv(VectorEnv):
         self.single_observation_space = gym.spaces.Box(0.0, 1.0, (self.core.num_features,), np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
-        self._rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
+        self.rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self.state: CrowdState | None = None
         self._pedestrian_pool: np.ndarray | None = None
 
     def _draw(self, indices: np.ndarray) -> np.ndarray:
         num = self.core.scene.num_pedestrians
-        return np.array([int(self._rngs[i].integers(num)) for i in indices], dtype=np.int64)
+        return np.array([int(self.rngs[i].integers(num)) for i in indices], dtype=np.int64)
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
@@ -68,7 +68,7 @@ class CrowdNavVectorEnv(VectorEnv):
         """Reset every episode. `options={"pedestrians": (B,) ints}` picks who is replaced."""
         if seed is not None:
             seeds = list(seed) if isinstance(seed, (list, tuple)) else [seed + i for i in range(self.num_envs)]
-            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            self.rngs = [seeding.np_random(s)[0] for s in seeds]
         options = options or {}
         if "pedestrians" in options:
             pedestrians = np.asarray(options["pedestrians"], dtype=np.int64)

@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -29,7 +30,6 @@ import torch
 from distributed_irl.config import ExperimentConfig, load_config, save_config
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.nets.policy import TanhGaussianPolicy
-from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
 
 
 def git_commit() -> str:
@@ -106,16 +106,22 @@ def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
 
 
-def save_checkpoint(run_dir: Path, iteration: int, state: dict[str, Any], replay: EpisodeReplay | None) -> Path:
-    """Write checkpoints/iter-N/ in full, then point checkpoints/latest at it and drop older ones."""
+def save_checkpoint(
+    run_dir: Path, iteration: int, state: dict[str, Any], write_replay: Callable[[Path], None] | None = None
+) -> Path:
+    """Write checkpoints/iter-N/ in full, then point checkpoints/latest at it and drop older ones.
+
+    Args:
+        write_replay: writes the replay snapshot to the path it is given (replay.arrow), if any.
+    """
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final = root / f"iter-{iteration:09d}"
     staging = Path(tempfile.mkdtemp(dir=root, prefix=".staging-"))
     try:
         torch.save(state, staging / "state.pt")
-        if replay is not None:
-            save_replay(replay, staging / "replay.arrow")
+        if write_replay is not None:
+            write_replay(staging / "replay.arrow")
         if final.exists():
             shutil.rmtree(final)
         os.replace(staging, final)
@@ -137,11 +143,11 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     return folder if (folder / "state.pt").exists() else None
 
 
-def load_checkpoint(folder: Path) -> tuple[dict[str, Any], EpisodeReplay | None]:
-    """State (loaded with weights_only=True) and replay snapshot of a checkpoint folder."""
+def load_checkpoint(folder: Path) -> tuple[dict[str, Any], Path | None]:
+    """State (loaded with weights_only=True) of a checkpoint folder, and its replay snapshot's path if any."""
     state = torch.load(folder / "state.pt", weights_only=True)
     replay_path = folder / "replay.arrow"
-    return state, (load_replay(replay_path) if replay_path.exists() else None)
+    return state, (replay_path if replay_path.exists() else None)
 
 
 def load_policy(

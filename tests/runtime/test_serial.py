@@ -8,6 +8,7 @@ import torch
 
 from distributed_irl.cli import main
 from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.replay import load_replay
 from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, read_metrics
 from distributed_irl.runtime.serial import SerialTrainer, train_serial
 
@@ -53,8 +54,8 @@ def test_serial_run_leaves_a_complete_run_directory(experiment_cfg: ExperimentCo
     assert list((run_dir / "tb").glob("events.out.tfevents.*"))
     checkpoint = latest_checkpoint(run_dir)
     assert checkpoint is not None and checkpoint.name == "iter-000000300"
-    state, replay = load_checkpoint(checkpoint)
-    assert replay is not None and len(replay) == 300 and state["iteration"] == 300
+    state, replay_path = load_checkpoint(checkpoint)
+    assert replay_path is not None and len(load_replay(replay_path)) == 300 and state["iteration"] == 300
 
 
 def test_resume_continues_exactly_where_it_stopped(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:

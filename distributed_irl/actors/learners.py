@@ -1,0 +1,122 @@
+"""`SACLearner` and `RewardLearner`: the learners' state and one update each; no Ray."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from distributed_irl.algos.replay_irl import relabel_rewards
+from distributed_irl.algos.reward_model import RewardModel
+from distributed_irl.algos.sac import SAC
+from distributed_irl.config import IRLConfig, SACConfig
+from distributed_irl.data.demos import ExpertDemos
+from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
+from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.reward import RewardNet
+from distributed_irl.types import EpisodeBatch, TransitionBatch, Weights
+
+ACTION_DIM = 2
+
+
+def _seed(sequence: np.random.SeedSequence) -> int:
+    return int(sequence.generate_state(1)[0])
+
+
+class SACLearner:
+    """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}).
+
+    With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
+    """
+
+    def __init__(self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig | None, seed: np.random.SeedSequence) -> None:
+        self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
+        with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
+            self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output) if irl_cfg is not None else None
+        if self.reward_net is not None:
+            self.reward_net.requires_grad_(False)
+        self.reward_version = -1
+
+    @property
+    def num_updates(self) -> int:
+        return self.sac.num_updates
+
+    def set_reward_weights(self, weights: Weights) -> None:
+        if self.reward_net is not None and weights.version > self.reward_version:
+            load_numpy_state_dict(self.reward_net, weights.arrays)
+            self.reward_version = weights.version
+
+    def relabel(self, batch: TransitionBatch) -> TransitionBatch:
+        if self.reward_net is None:
+            return batch
+        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs))
+
+    def update(self, batch: TransitionBatch) -> dict[str, float]:
+        """Relabel with the current reward weights, then one SAC update."""
+        return self.sac.update(self.relabel(batch))
+
+    def weights(self) -> Weights:
+        """The policy's weights, versioned by the number of SAC updates."""
+        return Weights(self.sac.num_updates, self.sac.policy_state())
+
+    def state_dict(self) -> dict[str, Any]:
+        """SAC's full state (policy, critics, optimisers, ...) plus the reward weights it relabels with."""
+        reward = self.reward_net.state_dict() if self.reward_net is not None else None
+        return {**self.sac.state_dict(), "reward_net": reward, "reward_version": self.reward_version}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        self.reward_version = int(state.pop("reward_version"))
+        reward = state.pop("reward_net")
+        if self.reward_net is not None and reward is not None:
+            self.reward_net.load_state_dict(reward)
+        self.sac.load_state_dict(state)
+
+
+class RewardLearner:
+    """The reward model, the expert demonstrations and a copy of the latest policy (for log pi)."""
+
+    def __init__(
+        self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig, demos: ExpertDemos, seed: np.random.SeedSequence
+    ) -> None:
+        model_seq, expert_seq = seed.spawn(2)
+        self.model = RewardModel(obs_dim, ACTION_DIM, irl_cfg, seed=_seed(model_seq))
+        self.demos = demos
+        self.irl_cfg = irl_cfg
+        self.expert_rng = np.random.default_rng(expert_seq)
+        with torch.random.fork_rng():  # a placeholder until the SAC learner's weights arrive
+            self.policy = TanhGaussianPolicy(obs_dim, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max)
+        self.policy.requires_grad_(False)
+        self.policy_version = -1
+
+    @property
+    def num_updates(self) -> int:
+        return self.model.num_updates
+
+    def set_policy_weights(self, weights: Weights) -> None:
+        if weights.version > self.policy_version:
+            load_numpy_state_dict(self.policy, weights.arrays)
+            self.policy_version = weights.version
+
+    def _expert(self) -> EpisodeBatch:
+        return self.demos.sample_episodes(self.irl_cfg.num_expert_episodes, self.expert_rng)
+
+    def update(self, agent: EpisodeBatch) -> dict[str, float]:
+        """One ReplayIRL step: n_E expert episodes against n_B replay episodes, log pi from the latest policy."""
+        return self.model.update_replay_irl(self._expert(), agent, self.policy)
+
+    def update_det_medirl(self, agent: EpisodeBatch) -> dict[str, float]:
+        """One det-MEDIRL step against freshly rolled-out episodes."""
+        return self.model.update_det_medirl(self._expert(), agent)
+
+    def weights(self) -> Weights:
+        return Weights(self.model.num_updates, numpy_state_dict(self.model.net))
+
+    def state_dict(self) -> dict[str, Any]:
+        """The reward model's state (net, optimiser, scheduler, updates) plus the expert sampler's RNG."""
+        return {**self.model.state_dict(), "expert_rng": self.expert_rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state)
+        self.expert_rng.bit_generator.state = state["expert_rng"]

@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from distributed_irl.actors.replay import RateLimiter
+from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.runtime.loop import make_rate_limits
+from distributed_irl.runtime.serial import make_components
+
+
+def test_rate_limiter_keeps_the_ratio_within_its_buffer() -> None:
+    limiter = RateLimiter(samples_per_insert=1 / 3, min_inserts=10, error_buffer=2)
+    assert not limiter.can_sample(9)  # warm-up
+    inserts = 10
+    for _ in range(300):
+        inserts += 1
+        while limiter.can_sample(inserts):
+            limiter.samples += 1
+        assert abs(limiter.samples - (inserts - 10) / 3) <= 2 + 1e-9
+    # Inserts are refused while the consumer lags more than the buffer behind them.
+    assert limiter.can_insert(inserts)
+    assert not limiter.can_insert(inserts + 15)  # the consumer ran 2 ahead; 15 inserts put it 3 behind
+
+
+def test_serial_schedule_is_algorithm_1() -> None:
+    train = load_config(None, ["train.warmup_steps=5", "train.reward_every=3"]).train
+    limits = make_rate_limits(train)
+    sac, reward = limits["sac"], limits["reward"]
+    done_sac, done_reward = [], []
+    for inserts in range(1, 15):
+        while sac.can_sample(inserts):
+            sac.samples += 1
+            done_sac.append(inserts)
+        while reward.can_sample(inserts):
+            reward.samples += 1
+            done_reward.append(inserts)
+    assert done_sac == list(range(6, 15))  # one SAC update per env step after 5 warm-up steps
+    assert done_reward == [8, 11, 14]  # one reward update every 3 iterations
+
+
+def test_shells_collect_add_sample_update(experiment_cfg: ExperimentConfig) -> None:
+    from distributed_irl.actors.rollout import RolloutWorker
+
+    cfg = dataclasses.replace(
+        load_config(None, ["sac.hidden_sizes=[16]", "irl.hidden_sizes=[8]", "train.warmup_steps=0", "env.max_steps=30"]),
+        data=experiment_cfg.data,
+    )
+    worker_seq, obs_dim, sac, reward, replay = make_components(cfg)
+    assert reward is not None
+    worker = RolloutWorker(cfg.env, cfg.features, cfg.data, cfg.sac, 2, 0, worker_seq.spawn(1)[0])
+    worker.set_weights(sac.weights())
+    chunk = worker.collect(40)
+    assert len(chunk.transitions.reward) == 80 and np.all(chunk.transitions.policy_version == 0)
+    assert len(chunk.episodes) >= 2  # 30-step episodes ended inside the chunk
+    assert replay.add(chunk.transitions) == 80
+    batch = replay.sample(16, "sac")
+    assert batch is not None and batch.obs.shape == (16, obs_dim)
+    metrics = sac.update(batch)
+    assert np.isfinite(metrics["critic_loss"])
+    episodes = replay.sample_episodes(4, "reward")
+    assert episodes is not None
+    reward.set_policy_weights(sac.weights())
+    assert np.isfinite(reward.update(episodes)["reward_loss"])
+    sac.set_reward_weights(reward.weights())
+    assert sac.reward_version == 1
+    # Newer weights reach the worker; older ones are ignored.
+    worker.set_weights(sac.weights())
+    assert worker.policy_version == 1
