@@ -201,15 +201,21 @@ def cmd_bench_learner(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from distributed_irl.runtime.serial import train_serial
-
     if args.resume is not None:
         if args.config is not None or args.overrides:
             raise CommandError("--resume continues a run with its own config.yaml; drop --config and overrides")
         cfg = None
     else:
         cfg = _config(args)
-    run_dir, last = train_serial(cfg, resume=Path(args.resume) if args.resume else None, progress=not args.json)  # type: ignore[arg-type]
+    resume = Path(args.resume) if args.resume else None
+    if args.mode == "serial":
+        from distributed_irl.runtime.serial import train_serial
+
+        run_dir, last = train_serial(cfg, resume=resume, progress=not args.json)  # type: ignore[arg-type]
+    else:
+        from distributed_irl.runtime.ray_runtime import train_ray
+
+        run_dir, last = train_ray(cfg, mode=args.mode, resume=resume, progress=not args.json)  # type: ignore[arg-type]
     result = {"run_dir": str(run_dir), **last}
 
     def text(r: dict[str, Any]) -> str:
@@ -258,7 +264,13 @@ def build_parser() -> argparse.ArgumentParser:
     render.set_defaults(func=cmd_render)
 
     train = commands.add_parser("train", help="train ReplayIRL, det-MEDIRL or SAC (hand-crafted reward)")
-    train.add_argument("--mode", choices=["serial"], default="serial", help="serial: the single-process reference")
+    train.add_argument(
+        "--mode",
+        choices=["local", "cluster", "serial"],
+        default="local",
+        help="local: every actor in its own process on a local Ray (default); cluster: join a running Ray "
+        "cluster (what `ray job submit` runs); serial: the single-process reference",
+    )
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
     train.add_argument("--json", action="store_true", help="print the final metrics as JSON (no progress bar)")
     _add_config_args(train)

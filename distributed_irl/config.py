@@ -327,6 +327,48 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class RuntimeConfig:
+    """The Ray actor-learner runtime (`--mode local` or `--mode cluster`); serial mode ignores it."""
+
+    num_rollout_workers: int = 1
+    """RolloutWorker actors, each stepping `train.num_envs` envs."""
+    chunk_steps: int = 64
+    """Steps each worker takes per call (transitions per chunk = chunk_steps x train.num_envs)."""
+    sac_updates_per_call: int = 16
+    """SAC updates per learner call; the policy is published (one ray.put) after each call."""
+    reward_updates_per_call: int = 4
+    """Reward updates per reward-learner call; its weights are published after each call."""
+    prefetch: int = 4
+    """Batch requests the SAC learner keeps in flight to the replay."""
+    error_buffer: int = 256
+    """Samples a consumer may run ahead of (or behind) its rate before the replay makes it (or the writers) wait."""
+    num_cpus: int | None = None
+    """CPUs of the local Ray instance (local mode); None -> all of this machine's."""
+    worker_cpus: float = 0.5
+    """CPUs each rollout worker reserves."""
+    sac_cpus: float = 1.0
+    """CPUs the SAC learner reserves."""
+    reward_cpus: float = 0.5
+    """CPUs the reward learner reserves."""
+    max_worker_restarts: int = 3
+    """Times Ray restarts a rollout worker whose process died."""
+    address: str = "auto"
+    """Cluster mode: the Ray address to join (auto: the cluster this job runs in)."""
+
+    def __post_init__(self) -> None:
+        _check(self.num_rollout_workers >= 1, "runtime.num_rollout_workers", "must be >= 1")
+        _check(self.chunk_steps >= 1, "runtime.chunk_steps", "must be >= 1")
+        _check(self.sac_updates_per_call >= 1, "runtime.sac_updates_per_call", "must be >= 1")
+        _check(self.reward_updates_per_call >= 1, "runtime.reward_updates_per_call", "must be >= 1")
+        _check(self.prefetch >= 1, "runtime.prefetch", "must be >= 1")
+        _check(self.error_buffer >= 1, "runtime.error_buffer", "must be >= 1")
+        _check(self.num_cpus is None or self.num_cpus >= 1, "runtime.num_cpus", "must be >= 1")
+        for name in ("worker_cpus", "sac_cpus", "reward_cpus"):
+            _check(getattr(self, name) >= 0, f"runtime.{name}", "must be >= 0")
+        _check(self.max_worker_restarts >= 0, "runtime.max_worker_restarts", "must be >= 0")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """The whole configuration tree of a run."""
 
@@ -344,6 +386,8 @@ class ExperimentConfig:
     """Replay buffer."""
     train: TrainConfig = field(default_factory=TrainConfig)
     """Algorithm and schedule."""
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    """Ray actor-learner runtime."""
     seed: int = 0
     """Root seed; every component derives its own from it."""
 

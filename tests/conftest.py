@@ -32,3 +32,13 @@ def data_cfg(tmp_path_factory: pytest.TempPathFactory) -> DataConfig:
 @pytest.fixture(scope="session")
 def experiment_cfg(data_cfg: DataConfig) -> ExperimentConfig:
     return dataclasses.replace(load_config(REPO / "configs" / "base.yaml"), data=data_cfg)
+
+
+@pytest.fixture
+def ray_local() -> object:
+    """A real local Ray instance with 2 CPUs, started once and shared by the session's Ray tests."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    return ray

@@ -30,7 +30,9 @@ class SACLearner:
     With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
     """
 
-    def __init__(self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig | None, seed: np.random.SeedSequence) -> None:
+    def __init__(
+        self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig | None, seed: np.random.SeedSequence
+    ) -> None:
         self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
         with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
             self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output) if irl_cfg is not None else None
@@ -86,7 +88,9 @@ class RewardLearner:
         self.irl_cfg = irl_cfg
         self.expert_rng = np.random.default_rng(expert_seq)
         with torch.random.fork_rng():  # a placeholder until the SAC learner's weights arrive
-            self.policy = TanhGaussianPolicy(obs_dim, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max)
+            self.policy = TanhGaussianPolicy(
+                obs_dim, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max
+            )
         self.policy.requires_grad_(False)
         self.policy_version = -1
 

@@ -1,9 +1,10 @@
 """`ReplayBuffer` shell: the ring buffer plus per-consumer rate limits and Arrow snapshots.
 
 A `RateLimiter` is Reverb's SampleToInsertRatio: after `min_inserts` transitions, a consumer may
-take `samples_per_insert` samples per inserted transition, give or take `error_buffer` samples.
-Samples that would run ahead are refused (the caller retries), and so are inserts that would run
-ahead of the slowest consumer, so asynchrony changes speed, never the algorithm's ratios.
+take `samples_per_insert` samples per inserted transition; it may run up to `sample_ahead`
+samples ahead of that, and the writers up to `insert_ahead` samples' worth ahead of it. Samples
+beyond are refused (the caller retries), and so are inserts, so asynchrony changes speed, never
+the algorithm's ratios.
 """
 
 from __future__ import annotations
@@ -24,7 +25,10 @@ class RateLimiter:
 
     samples_per_insert: float
     min_inserts: int
-    error_buffer: float
+    sample_ahead: float
+    insert_ahead: float
+    needs_episodes: bool = False
+    """The consumer samples whole episodes: it cannot hold the writers back before one has completed."""
     samples: int = 0
 
     def allowed(self, inserts: int) -> float:
@@ -32,11 +36,11 @@ class RateLimiter:
         return max(0.0, (inserts - self.min_inserts) * self.samples_per_insert)
 
     def can_sample(self, inserts: int) -> bool:
-        return inserts >= self.min_inserts and self.samples + 1 <= self.allowed(inserts) + self.error_buffer
+        return inserts >= self.min_inserts and self.samples + 1 <= self.allowed(inserts) + self.sample_ahead
 
     def can_insert(self, inserts: int) -> bool:
-        """A chunk may go in while the consumer's backlog is within the buffer (chunks are admitted whole)."""
-        return self.allowed(inserts) - self.samples <= self.error_buffer
+        """A chunk may go in while the consumer's backlog is within `insert_ahead` (chunks are admitted whole)."""
+        return self.allowed(inserts) - self.samples <= self.insert_ahead
 
 
 class ReplayBuffer:
@@ -67,7 +71,12 @@ class ReplayBuffer:
 
     def can_insert(self) -> bool:
         """False while some consumer lags more than its buffer behind the inserts (the writer should wait)."""
-        return all(limit.can_insert(self.num_inserted) for limit in self.limits.values())
+        have_episodes = self.replay.num_complete_episodes > 0
+        return all(
+            limit.can_insert(self.num_inserted)
+            for limit in self.limits.values()
+            if have_episodes or not limit.needs_episodes
+        )
 
     def add(self, batch: TransitionBatch) -> int:
         """Insert a chunk (cut at the budget); returns the number of transitions stored."""
@@ -114,9 +123,13 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict[str, Any]:
         """Counters and RNG (the contents go to the Arrow snapshot)."""
-        return {"rng": self.rng.bit_generator.state, "samples": {name: limit.samples for name, limit in self.limits.items()}}
+        return {
+            "rng": self.rng.bit_generator.state,
+            "samples": {name: limit.samples for name, limit in self.limits.items()},
+        }
 
     def restore(self, path: str | Path | None, state: dict[str, Any]) -> None:
+        """Load a snapshot written by `save` (if any) and the counters and RNG of `state_dict`."""
         if path is not None:
             self.replay = load_replay(path)
         self.rng.bit_generator.state = state["rng"]

@@ -70,12 +70,15 @@ class RolloutWorker:
             action, _ = self.policy.sample(torch.as_tensor(obs), self.noise)
         return action.numpy()
 
-    def collect(self, num_steps: int, random: bool = False) -> Chunk:
+    def collect(self, num_steps: int, random: bool = False, weights: Weights | None = None) -> Chunk:
         """Take `num_steps` steps of every env; uniform-random actions if `random` (warm-up).
 
+        `weights`, if given, are adopted first (one call instead of two for a remote worker).
         Returns num_steps * num_envs transitions in time order, with next_obs the true last
         observation of an episode that ended (not the first of the next).
         """
+        if weights is not None:
+            self.set_weights(weights)
         parts: list[TransitionBatch] = []
         finished: list[EpisodeStats] = []
         num_envs = self.env.num_envs
@@ -127,7 +130,9 @@ class RolloutWorker:
         """Env state, RNGs and episode bookkeeping, so a restored worker continues exactly (serial mode)."""
         assert self.env.state is not None
         return {
-            "env_state": {name: torch.as_tensor(getattr(self.env.state, name)) for name in CrowdState.__dataclass_fields__},
+            "env_state": {
+                name: torch.as_tensor(getattr(self.env.state, name)) for name in CrowdState.__dataclass_fields__
+            },
             "env_rngs": [rng.bit_generator.state for rng in self.env.rngs],
             "obs": torch.as_tensor(self.obs),
             "action_rng": self.action_rng.bit_generator.state,
@@ -152,8 +157,10 @@ class RolloutWorker:
         self.episode_return = state["episode_return"].numpy().copy()
         self.num_steps = int(state["num_steps"])
 
-    def rollout_episodes(self, num_episodes: int) -> Rollouts:
+    def rollout_episodes(self, num_episodes: int, weights: Weights | None = None) -> Rollouts:
         """Fresh episodes with the deterministic (mean) policy from pedestrians drawn at random."""
+        if weights is not None:
+            self.set_weights(weights)
         core = self.env.core
         pedestrians = self.rollout_rng.integers(core.scene.num_pedestrians, size=num_episodes)
 

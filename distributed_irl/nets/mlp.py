@@ -48,4 +48,5 @@ def load_numpy_state_dict(module: nn.Module, state: Mapping[str, np.ndarray]) ->
         module: the module to overwrite.
         state: name -> array, as returned by `numpy_state_dict`.
     """
-    module.load_state_dict({name: torch.as_tensor(np.asarray(value)) for name, value in state.items()})
+    # torch.from_numpy refuses read-only arrays (what Ray's object store hands out): copy first.
+    module.load_state_dict({name: torch.as_tensor(np.array(value)) for name, value in state.items()})

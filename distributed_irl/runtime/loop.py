@@ -30,14 +30,16 @@ def make_rate_limits(train: TrainConfig, error_buffer: float = 0.0) -> dict[str,
 
     SAC: one update per `sac_every` env steps after `warmup_steps`. ReplayIRL: one reward update
     per `reward_every` env steps (i_IRL iterations) after warm-up. det-MEDIRL: one reward update
-    per `det_medirl_env_steps` env steps. `error_buffer` is the slack an asynchronous runtime
-    allows (0 in serial mode: strict lockstep).
+    per `det_medirl_env_steps` env steps, never early, with the writers at most one block ahead.
+    `error_buffer` (in SAC updates) is the slack an asynchronous runtime allows; 0 in serial mode,
+    which is strict lockstep.
     """
-    limits = {"sac": RateLimiter(1.0 / train.sac_every, train.warmup_steps, error_buffer)}
+    limits = {"sac": RateLimiter(1.0 / train.sac_every, train.warmup_steps, error_buffer, error_buffer)}
     if train.algo == "replay_irl":
-        limits["reward"] = RateLimiter(1.0 / train.reward_every, train.warmup_steps, error_buffer / train.reward_every)
+        slack = error_buffer / train.reward_every
+        limits["reward"] = RateLimiter(1.0 / train.reward_every, train.warmup_steps, slack, slack, needs_episodes=True)
     elif train.algo == "det_medirl":
-        limits["reward"] = RateLimiter(1.0 / train.det_medirl_env_steps, 0, 0.0)
+        limits["reward"] = RateLimiter(1.0 / train.det_medirl_env_steps, 0, 0.0, 1.0)
     return limits
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ from distributed_irl.actors.replay import ReplayBuffer
 from distributed_irl.actors.rollout import ACTION_DIM, RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.demos import load_demos
+from distributed_irl.features.risk import feature_dim
 from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_rate_limits
 from distributed_irl.runtime.run_dir import (
     MetricsLogger,
@@ -33,28 +34,60 @@ from distributed_irl.runtime.run_dir import (
     save_checkpoint,
 )
 
+RATE_NAMES = ("iterations_per_s", "env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s")
+"""Per-component rates in every metrics line, serial and Ray alike."""
 
-def make_components(
-    cfg: ExperimentConfig, error_buffer: float = 0.0
-) -> tuple[np.random.SeedSequence, int, SACLearner, RewardLearner | None, ReplayBuffer]:
-    """The learners and the replay of a run, seeded from `cfg.seed` the same way in every mode.
 
-    Returns the rollout workers' seed sequence (spawn one child per worker), the observation size,
-    the SAC learner, the reward learner (None for the hand-crafted baseline) and the replay.
-    """
-    worker_seq, replay_seq, sac_seq, reward_seq = np.random.SeedSequence(cfg.seed).spawn(4)
-    demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features) if cfg.train.algo != "sac_handcrafted" else None
-    from distributed_irl.features.risk import feature_dim
+class RunSeeds(NamedTuple):
+    """The seed sequences of a run's components, derived from `cfg.seed` the same way in every mode."""
 
-    obs_dim = feature_dim(cfg.features)
-    sac = SACLearner(obs_dim, cfg.sac, cfg.irl if demos is not None else None, sac_seq)
-    reward = RewardLearner(obs_dim, cfg.sac, cfg.irl, demos, reward_seq) if demos is not None else None
-    if reward is not None:  # the learners start from each other's initial weights
-        sac.set_reward_weights(reward.weights())
-        reward.set_policy_weights(sac.weights())
-    limits = make_rate_limits(cfg.train, error_buffer)
-    replay = ReplayBuffer(cfg.replay.capacity, obs_dim, ACTION_DIM, limits, replay_seq, budget=env_step_budget(cfg.train))
-    return worker_seq, obs_dim, sac, reward, replay
+    workers: np.random.SeedSequence
+    """Spawn one child per rollout worker, in worker order."""
+    replay: np.random.SeedSequence
+    sac: np.random.SeedSequence
+    reward: np.random.SeedSequence
+
+
+def run_seeds(cfg: ExperimentConfig) -> RunSeeds:
+    return RunSeeds(*np.random.SeedSequence(cfg.seed).spawn(4))
+
+
+def make_sac_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> SACLearner:
+    irl = cfg.irl if cfg.train.algo != "sac_handcrafted" else None
+    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac)
+
+
+def make_reward_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> RewardLearner | None:
+    """The reward learner, or None for the hand-crafted baseline."""
+    if cfg.train.algo == "sac_handcrafted":
+        return None
+    demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+    return RewardLearner(feature_dim(cfg.features), cfg.sac, cfg.irl, demos, seeds.reward)
+
+
+def replay_kwargs(cfg: ExperimentConfig, seeds: RunSeeds, error_buffer: float = 0.0) -> dict[str, Any]:
+    """`ReplayBuffer` arguments with the schedule's rate limits (`error_buffer` 0: serial lockstep)."""
+    return {
+        "capacity": cfg.replay.capacity,
+        "obs_dim": feature_dim(cfg.features),
+        "action_dim": ACTION_DIM,
+        "limits": make_rate_limits(cfg.train, error_buffer),
+        "seed": seeds.replay,
+        "budget": env_step_budget(cfg.train),
+    }
+
+
+def worker_kwargs(cfg: ExperimentConfig, seeds: RunSeeds, index: int, num_workers: int) -> dict[str, Any]:
+    """`RolloutWorker` arguments of worker `index` of `num_workers`."""
+    return {
+        "env_cfg": cfg.env,
+        "features_cfg": cfg.features,
+        "data_cfg": cfg.data,
+        "sac_cfg": cfg.sac,
+        "num_envs": cfg.train.num_envs,
+        "worker_index": index,
+        "seed": seeds.workers.spawn(num_workers)[index],
+    }
 
 
 class SerialTrainer:
@@ -65,9 +98,14 @@ class SerialTrainer:
         self.run_dir = run_dir
         self.progress = progress
         torch.set_num_threads(cfg.train.torch_threads)
-        worker_seq, _, self.sac, self.reward, self.replay = make_components(cfg)
-        (first_worker,) = worker_seq.spawn(1)
-        self.worker = RolloutWorker(cfg.env, cfg.features, cfg.data, cfg.sac, cfg.train.num_envs, 0, first_worker)
+        seeds = run_seeds(cfg)
+        self.sac = make_sac_learner(cfg, seeds)
+        self.reward = make_reward_learner(cfg, seeds)
+        if self.reward is not None:  # the learners start from each other's initial weights
+            self.sac.set_reward_weights(self.reward.weights())
+            self.reward.set_policy_weights(self.sac.weights())
+        self.replay = ReplayBuffer(**replay_kwargs(cfg, seeds))
+        self.worker = RolloutWorker(**worker_kwargs(cfg, seeds, 0, 1))
         self.iteration = 0
         self.env_steps = 0
         """Every env step taken, det-MEDIRL's roll-outs included."""
@@ -119,19 +157,27 @@ class SerialTrainer:
 
     # ------------------------------------------------------------------ logging and checkpoints
 
-    def counters(self, iterations_per_s: float) -> dict[str, Any]:
+    def _progress(self) -> dict[str, float]:
+        reward = self.reward.num_updates if self.reward is not None else 0
+        progress = (self.iteration, self.env_steps, self.sac.num_updates, reward)
+        return dict(zip(RATE_NAMES, map(float, progress), strict=True))
+
+    def counters(self, rates: dict[str, float]) -> dict[str, Any]:
+        """The counters of a metrics line, named as in the Ray runtime (serial: no weight lag, no restarts)."""
         return {
             "iteration": self.iteration,
             "env_steps": self.env_steps,
             "sac_updates": self.sac.num_updates,
             "reward_updates": self.reward.num_updates if self.reward is not None else 0,
-            "iterations_per_s": iterations_per_s,
+            **rates,
             "wall_time_s": round(self.elapsed_s, 3),
+            "weight_lag": 0.0,
+            "worker_restarts": 0,
         }
 
-    def summary(self, iterations_per_s: float) -> dict[str, Any]:
+    def summary(self, rates: dict[str, float] | None = None) -> dict[str, Any]:
         """The metrics line of the current iteration (window means since the last line)."""
-        return self.window.line(self.counters(iterations_per_s))
+        return self.window.line(self.counters(rates or dict.fromkeys(RATE_NAMES, 0.0)))
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -168,9 +214,15 @@ class SerialTrainer:
         train = self.cfg.train
         line: dict[str, Any] = {}
         bar = tqdm(
-            total=train.iterations, initial=self.iteration, desc=train.algo, unit="it", disable=not self.progress, mininterval=1.0
+            total=train.iterations,
+            initial=self.iteration,
+            desc=train.algo,
+            unit="it",
+            disable=not self.progress,
+            mininterval=1.0,
         )
-        last_time, last_iteration, last_elapsed = time.perf_counter(), self.iteration, self.elapsed_s
+        last_time = time.perf_counter()
+        mark = {"elapsed": self.elapsed_s, **self._progress()}
         while self.iteration < train.iterations:
             self.iterate()
             bar.update()
@@ -178,11 +230,15 @@ class SerialTrainer:
             self.elapsed_s += now - last_time
             last_time = now
             if self.iteration % train.log_every == 0 or self.iteration == train.iterations:
-                rate = (self.iteration - last_iteration) / max(self.elapsed_s - last_elapsed, 1e-9)
-                line = self.summary(round(rate, 2))
+                span = max(self.elapsed_s - mark["elapsed"], 1e-9)
+                now_progress = self._progress()
+                rates = {name: round((now_progress[name] - mark[name]) / span, 2) for name in RATE_NAMES}
+                line = self.summary(rates)
                 logger.log(line)
-                last_iteration, last_elapsed = self.iteration, self.elapsed_s
-                bar.set_postfix({k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None})
+                mark = {"elapsed": self.elapsed_s, **now_progress}
+                bar.set_postfix(
+                    {k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None}
+                )
             if self.iteration % train.checkpoint_every == 0 or self.iteration == train.iterations:
                 self.checkpoint()
                 last_time = time.perf_counter()  # checkpoint time is not training time
@@ -190,7 +246,9 @@ class SerialTrainer:
         return line
 
 
-def train_serial(cfg: ExperimentConfig, resume: Path | None = None, progress: bool = True) -> tuple[Path, dict[str, Any]]:
+def train_serial(
+    cfg: ExperimentConfig, resume: Path | None = None, progress: bool = True
+) -> tuple[Path, dict[str, Any]]:
     """Train in one process; with `resume`, continue that run directory to its budget.
 
     Returns the run directory and the last metrics line.

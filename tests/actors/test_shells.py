@@ -4,14 +4,21 @@ import dataclasses
 
 import numpy as np
 
-from distributed_irl.actors.replay import RateLimiter
+from distributed_irl.actors.replay import RateLimiter, ReplayBuffer
+from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig, load_config
 from distributed_irl.runtime.loop import make_rate_limits
-from distributed_irl.runtime.serial import make_components
+from distributed_irl.runtime.serial import (
+    make_reward_learner,
+    make_sac_learner,
+    replay_kwargs,
+    run_seeds,
+    worker_kwargs,
+)
 
 
 def test_rate_limiter_keeps_the_ratio_within_its_buffer() -> None:
-    limiter = RateLimiter(samples_per_insert=1 / 3, min_inserts=10, error_buffer=2)
+    limiter = RateLimiter(samples_per_insert=1 / 3, min_inserts=10, sample_ahead=2, insert_ahead=2)
     assert not limiter.can_sample(9)  # warm-up
     inserts = 10
     for _ in range(300):
@@ -41,15 +48,23 @@ def test_serial_schedule_is_algorithm_1() -> None:
 
 
 def test_shells_collect_add_sample_update(experiment_cfg: ExperimentConfig) -> None:
-    from distributed_irl.actors.rollout import RolloutWorker
-
     cfg = dataclasses.replace(
-        load_config(None, ["sac.hidden_sizes=[16]", "irl.hidden_sizes=[8]", "train.warmup_steps=0", "env.max_steps=30"]),
+        load_config(
+            None, ["sac.hidden_sizes=[16]", "irl.hidden_sizes=[8]", "train.warmup_steps=0", "env.max_steps=30"]
+        ),
         data=experiment_cfg.data,
     )
-    worker_seq, obs_dim, sac, reward, replay = make_components(cfg)
+    seeds = run_seeds(cfg)
+    sac, reward, replay = (
+        make_sac_learner(cfg, seeds),
+        make_reward_learner(cfg, seeds),
+        ReplayBuffer(**replay_kwargs(cfg, seeds)),
+    )
     assert reward is not None
-    worker = RolloutWorker(cfg.env, cfg.features, cfg.data, cfg.sac, 2, 0, worker_seq.spawn(1)[0])
+    worker = RolloutWorker(
+        **worker_kwargs(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, num_envs=2)), seeds, 0, 1)
+    )
+    obs_dim = worker.env.core.num_features
     worker.set_weights(sac.weights())
     chunk = worker.collect(40)
     assert len(chunk.transitions.reward) == 80 and np.all(chunk.transitions.policy_version == 0)

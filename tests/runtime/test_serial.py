@@ -70,7 +70,7 @@ def test_resume_continues_exactly_where_it_stopped(experiment_cfg: ExperimentCon
     for _ in range(170):  # the driver dies after 170 iterations; the last checkpoint is at 100
         trainer.iterate()
         if trainer.iteration % cfg.train.log_every == 0:
-            logger.log(trainer.summary(0.0))
+            logger.log(trainer.summary())
         if trainer.iteration == 100:
             trainer.checkpoint()
     logger.close()

@@ -1,0 +1,512 @@
+"""The actor-learner runtime on Ray: the same shells as serial mode, each in its own process.
+
+Rollout workers (`RolloutWorker`) collect chunks of transitions with their policy copy; the
+driver moves each chunk into the `ReplayBuffer` actor; the SAC learner actor pulls batches from
+the replay (several requests in flight), relabels them with the latest reward weights and
+updates; the reward learner actor pulls whole episodes and updates the reward net. Weights go out
+as one `ray.put` object per publication, tagged with a version, and the same reference is handed
+to every consumer. The replay's rate limits keep the paper's ratios (one SAC update per env step,
+one reward update per `reward_every` env steps), so asynchrony changes speed, not the algorithm.
+
+Faults: a rollout worker whose process dies is restarted by Ray (`max_restarts`) and gets the
+latest weights with its next chunk; a learner or replay actor that dies makes the driver rebuild
+all three from the last checkpoint (replay snapshot included). A killed driver is continued with
+`--resume`. Checkpoints are taken at a consistent cut: the driver drains every call in flight.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+import torch
+from ray.exceptions import RayActorError, RayTaskError
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+from tqdm import tqdm
+
+from distributed_irl.actors.replay import ReplayBuffer
+from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.config import ExperimentConfig
+from distributed_irl.data.demos import load_demos
+from distributed_irl.data.scenes import load_scene
+from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
+from distributed_irl.runtime.run_dir import (
+    MetricsLogger,
+    create_run_dir,
+    latest_checkpoint,
+    load_checkpoint,
+    load_run_config,
+    save_checkpoint,
+)
+from distributed_irl.runtime.serial import (
+    make_reward_learner,
+    make_sac_learner,
+    replay_kwargs,
+    run_seeds,
+    worker_kwargs,
+)
+from distributed_irl.types import Weights
+
+_ACTOR_ERRORS = (RayActorError,)
+_WAIT_S = 0.05
+
+
+class _SACLearner:
+    """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
+
+    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+        torch.set_num_threads(cfg.train.torch_threads)
+        self.learner = make_sac_learner(cfg, run_seeds(cfg))
+        self.replay = replay
+        self.batch_size = cfg.sac.batch_size
+        self.pending: deque[Any] = deque(
+            replay.sample.remote(self.batch_size, "sac") for _ in range(cfg.runtime.prefetch)
+        )
+
+    def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
+        """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
+        if reward_weights is not None:
+            self.learner.set_reward_weights(reward_weights)
+        metrics = []
+        while len(metrics) < num_updates:
+            batch = ray.get(self.pending.popleft())
+            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
+            if batch is None:  # rate-limited: the env has not paid for this update yet
+                time.sleep(0.002)
+                continue
+            metrics.append(self.learner.update(batch))
+        return metrics, ray.put(self.learner.weights())
+
+    def publish(self) -> Any:
+        return ray.put(self.learner.weights())
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.learner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state)
+
+
+class _RewardLearner:
+    """The reward learner actor: ReplayIRL pulls replay episodes; det-MEDIRL gets fresh roll-outs."""
+
+    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+        torch.set_num_threads(cfg.train.torch_threads)
+        learner = make_reward_learner(cfg, run_seeds(cfg))
+        assert learner is not None
+        self.learner = learner
+        self.replay = replay
+        self.num_episodes = cfg.irl.num_agent_episodes
+
+    def train(self, num_updates: int, policy_weights: Weights) -> tuple[list[dict[str, float]], Any]:
+        self.learner.set_policy_weights(policy_weights)
+        metrics = []
+        while len(metrics) < num_updates:
+            episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
+            if episodes is None:
+                time.sleep(0.005)
+                continue
+            metrics.append(self.learner.update(episodes))
+        return metrics, ray.put(self.learner.weights())
+
+    def train_det_medirl(self, rollouts: Any) -> tuple[list[dict[str, float]], Any]:
+        metrics = self.learner.update_det_medirl(rollouts.episodes)
+        metrics["rollout_success_rate"] = float(rollouts.success.mean())
+        return [metrics], ray.put(self.learner.weights())
+
+    def publish(self) -> Any:
+        return ray.put(self.learner.weights())
+
+    def set_policy_weights(self, weights: Weights) -> None:
+        self.learner.set_policy_weights(weights)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.learner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state)
+
+
+def connect(cfg: ExperimentConfig, mode: str) -> bool:
+    """Start (local) or join (cluster) Ray; returns True if this call started it. Reuses an initialised Ray."""
+    if ray.is_initialized():
+        return False
+    env = {
+        "env_vars": {"OMP_NUM_THREADS": str(cfg.train.torch_threads), "MKL_NUM_THREADS": str(cfg.train.torch_threads)}
+    }
+    if mode == "local":
+        # A fresh instance on this machine only: no dashboard, the node advertised on loopback.
+        ray.init(
+            address="local",
+            num_cpus=cfg.runtime.num_cpus,
+            include_dashboard=False,
+            _node_ip_address="127.0.0.1",
+            runtime_env=env,
+            log_to_driver=True,
+        )
+    else:
+        ray.init(address=cfg.runtime.address, runtime_env=env, log_to_driver=True)
+    return True
+
+
+class RayTrainer:
+    """The driver: starts the actors, moves chunks, schedules learner calls, logs and checkpoints."""
+
+    def __init__(self, cfg: ExperimentConfig, run_dir: Path, progress: bool = True) -> None:
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.progress = progress
+        rt = cfg.runtime
+        self.irl = cfg.train.algo != "sac_handcrafted"
+        # Build the caches here once, so actors only read them.
+        load_scene(cfg.env.scene, cfg.data)
+        if self.irl:
+            load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+        seeds = run_seeds(cfg)
+        # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
+        worker_cls = ray.remote(RolloutWorker).options(
+            num_cpus=rt.worker_cpus, max_restarts=rt.max_worker_restarts, max_task_retries=0
+        )
+        self.workers = [
+            worker_cls.remote(**worker_kwargs(cfg, seeds, i, rt.num_rollout_workers))
+            for i in range(rt.num_rollout_workers)
+        ]
+        self._start_stateful_actors()
+        self.budget = env_step_budget(cfg.train)
+        train = cfg.train
+        self.target_sac = max(0, (self.budget - train.warmup_steps) // train.sac_every)
+        if train.algo == "replay_irl":
+            self.target_reward = max(0, (self.budget - train.warmup_steps) // train.reward_every)
+        elif train.algo == "det_medirl":
+            self.target_reward = train.iterations
+        else:
+            self.target_reward = 0
+        self.inserted = 0
+        self.rollout_steps = 0
+        self.sac_updates = 0
+        self.reward_updates = 0
+        self.elapsed_s = 0.0
+        self.worker_restarts = 0
+        self.actor_rebuilds = 0
+        self.sent_versions = [-1] * len(self.workers)
+        """Policy version last sent to each worker."""
+        self.used_versions = [-1] * len(self.workers)
+        """Policy version each worker's last chunk was collected with."""
+        self.window = MetricsWindow()
+
+    def _start_stateful_actors(self) -> None:
+        rt = self.cfg.runtime
+        # The replay lives on the driver's node, so its snapshots land in the run directory.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        kwargs = replay_kwargs(self.cfg, run_seeds(self.cfg), error_buffer=rt.error_buffer)
+        self.replay = ray.remote(ReplayBuffer).options(num_cpus=0, scheduling_strategy=here).remote(**kwargs)
+        self.sac = ray.remote(_SACLearner).options(num_cpus=rt.sac_cpus).remote(self.cfg, self.replay)
+        self.reward = (
+            ray.remote(_RewardLearner).options(num_cpus=rt.reward_cpus).remote(self.cfg, self.replay)
+            if self.irl
+            else None
+        )
+        self.policy_ref = ray.get(self.sac.publish.remote())
+        self.policy_version = ray.get(self.policy_ref).version
+        self.reward_ref = ray.get(self.reward.publish.remote()) if self.reward is not None else None
+
+    # ------------------------------------------------------------------ counters, logs, events
+
+    @property
+    def iteration(self) -> int:
+        return self.reward_updates if self.cfg.train.algo == "det_medirl" else self.inserted
+
+    @property
+    def env_steps(self) -> int:
+        return self.inserted + self.rollout_steps
+
+    def done(self) -> bool:
+        return (
+            self.inserted >= self.budget
+            and self.sac_updates >= self.target_sac
+            and self.reward_updates >= self.target_reward
+        )
+
+    def event(self, kind: str, **details: Any) -> None:
+        """Append a fault or recovery to events.jsonl and say it on stderr."""
+        record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "event": kind, "iteration": self.iteration, **details}
+        with (self.run_dir / "events.jsonl").open("a") as handle:
+            handle.write(json.dumps(record) + "\n")
+        tqdm.write(f"[distributed-irl] {kind}: {details}")
+
+    def counters(self, rates: dict[str, float]) -> dict[str, Any]:
+        lag = [self.policy_version - v for v in self.used_versions if v >= 0]
+        return {
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "sac_updates": self.sac_updates,
+            "reward_updates": self.reward_updates,
+            **rates,
+            "wall_time_s": round(self.elapsed_s, 3),
+            "weight_lag": float(np.mean(lag)) if lag else None,
+            "worker_restarts": self.worker_restarts,
+        }
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict[str, Any]:
+        states = ray.get([self.sac.state_dict.remote(), self.replay.state_dict.remote()])
+        return {
+            "iteration": self.iteration,
+            "inserted": self.inserted,
+            "rollout_steps": self.rollout_steps,
+            "env_steps": self.env_steps,
+            "elapsed_s": self.elapsed_s,
+            "episodes": self.window.state_dict(),
+            "sac": states[0],
+            "reward": ray.get(self.reward.state_dict.remote()) if self.reward is not None else None,
+            "replay": states[1],
+            "workers": [],
+        }
+
+    def checkpoint(self) -> Path:
+        """A consistent cut: called only with no learner or worker call in flight."""
+        return save_checkpoint(
+            self.run_dir, self.iteration, self.state_dict(), lambda path: ray.get(self.replay.save.remote(str(path)))
+        )
+
+    def load_state_dict(self, state: dict[str, Any], replay_path: Path | None) -> None:
+        self.inserted = int(state["inserted"])
+        self.rollout_steps = int(state["rollout_steps"])
+        self.elapsed_s = float(state["elapsed_s"])
+        self.window.load_state_dict(state["episodes"])
+        calls = [
+            self.sac.load_state_dict.remote(state["sac"]),
+            self.replay.restore.remote(str(replay_path) if replay_path is not None else None, state["replay"]),
+        ]
+        if self.reward is not None:
+            calls.append(self.reward.load_state_dict.remote(state["reward"]))
+        ray.get(calls)
+        self.sac_updates = int(state["sac"]["num_updates"])
+        self.reward_updates = int(state["reward"]["num_updates"]) if state["reward"] is not None else 0
+        self.policy_ref = ray.get(self.sac.publish.remote())
+        self.policy_version = ray.get(self.policy_ref).version
+        if self.reward is not None:
+            self.reward_ref = ray.get(self.reward.publish.remote())
+
+    def rebuild_from_checkpoint(self, reason: str) -> None:
+        """A learner or the replay died: start all three afresh from the last checkpoint (or from scratch)."""
+        for handle in (self.sac, self.reward, self.replay):
+            if handle is not None:
+                ray.kill(handle, no_restart=True)
+        self._start_stateful_actors()
+        folder = latest_checkpoint(self.run_dir)
+        if folder is not None:
+            state, replay_path = load_checkpoint(folder)
+            self.load_state_dict(state, replay_path)
+        else:
+            self.inserted = self.rollout_steps = self.sac_updates = self.reward_updates = 0
+        self.actor_rebuilds += 1
+        self.event("learners_restored", reason=reason, checkpoint=folder.name if folder else None)
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self, logger: MetricsLogger) -> dict[str, Any]:
+        cfg, rt, train = self.cfg, self.cfg.runtime, self.cfg.train
+        total = train.iterations
+        bar = tqdm(
+            total=total,
+            initial=min(self.iteration, total),
+            desc=f"{train.algo} (ray)",
+            unit="it",
+            disable=not self.progress,
+            mininterval=1.0,
+        )
+        pending: dict[Any, tuple[str, int]] = {}
+        sac_launched, reward_launched = self.sac_updates, self.reward_updates  # a resumed run starts from its counters
+        chunk_size = rt.chunk_steps * train.num_envs
+        next_log = (self.iteration // train.log_every + 1) * train.log_every
+        next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
+        mark = {
+            "time": time.perf_counter(),
+            "iteration": self.iteration,
+            "env": self.env_steps,
+            "sac": self.sac_updates,
+            "reward": self.reward_updates,
+        }
+        line: dict[str, Any] = {}
+        last = time.perf_counter()
+
+        def in_flight(kind: str) -> int:
+            return sum(1 for k, _ in pending.values() if k == kind)
+
+        def launch_workers() -> None:
+            if train.algo == "det_medirl" and in_flight("rollout"):
+                return
+            busy = {i for k, i in pending.values() if k in ("chunk", "rollout")}
+            room = self.budget - self.inserted - chunk_size * in_flight("chunk")
+            if room <= 0 or not ray.get(self.replay.can_insert.remote()):
+                return
+            for i, worker in enumerate(self.workers):
+                if i in busy or room <= 0:
+                    continue
+                weights = self.policy_ref if self.sent_versions[i] < self.policy_version else None
+                random = self.inserted + chunk_size * in_flight("chunk") < train.warmup_steps
+                pending[worker.collect.remote(rt.chunk_steps, random, weights)] = ("chunk", i)
+                self.sent_versions[i] = self.policy_version
+                room -= chunk_size
+
+        def launch_learners() -> None:
+            nonlocal sac_launched, reward_launched
+            if not in_flight("sac") and sac_launched < self.target_sac:
+                count = min(rt.sac_updates_per_call, self.target_sac - sac_launched)
+                pending[self.sac.train.remote(count, self.reward_ref)] = ("sac", 0)
+                sac_launched += count
+            if self.reward is None or in_flight("reward") or reward_launched >= self.target_reward:
+                return
+            if train.algo == "replay_irl":
+                count = min(rt.reward_updates_per_call, self.target_reward - reward_launched)
+                pending[self.reward.train.remote(count, self.policy_ref)] = ("reward", 0)
+                reward_launched += count
+            elif not in_flight("rollout") and ray.get(self.replay.take_turn.remote("reward")):
+                # det-MEDIRL: fresh deterministic roll-outs with the latest policy, then one reward step.
+                rollouts = self.workers[0].rollout_episodes.remote(cfg.irl.num_agent_episodes, self.policy_ref)
+                pending[rollouts] = ("rollout", 0)
+                pending[self.reward.train_det_medirl.remote(rollouts)] = ("reward", 0)
+                reward_launched += 1
+
+        def drain() -> None:
+            while pending:
+                for ref in ray.wait(list(pending), num_returns=len(pending))[0]:
+                    handle(ref)
+
+        def handle(ref: Any) -> None:
+            nonlocal sac_launched, reward_launched
+            kind, index = pending.pop(ref)
+            try:
+                result = ray.get(ref)
+            except _ACTOR_ERRORS + (RayTaskError,) as exc:
+                if kind in ("chunk", "rollout") and isinstance(exc, RayActorError):
+                    self.worker_restarts += 1
+                    self.sent_versions[index] = -1  # the restarted worker needs the weights again
+                    self.event("worker_restarted", worker=index, error=type(exc).__name__)
+                    time.sleep(1.0)  # give Ray the moment it needs to bring the process back
+                    if kind == "rollout":
+                        self.rebuild_from_checkpoint(f"roll-out worker {index} died during det-MEDIRL roll-outs")
+                        sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                    return
+                if isinstance(exc, RayActorError) or kind in ("sac", "reward"):
+                    drain_quietly()
+                    self.rebuild_from_checkpoint(f"{kind} actor failed: {type(exc).__name__}")
+                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                    return
+                raise
+            if kind == "chunk":
+                stored = ray.get(self.replay.add.remote(result.transitions))
+                self.inserted += stored
+                self.window.add_episodes(result.episodes)
+                version = int(result.transitions.policy_version[-1])
+                if version < 0 <= self.sent_versions[index]:
+                    # Weights were sent, yet the chunk knows none: Ray restarted the worker between calls.
+                    self.worker_restarts += 1
+                    self.sent_versions[index] = -1
+                    self.event("worker_restarted", worker=index, error="restarted between calls")
+                self.used_versions[index] = version
+            elif kind == "rollout":
+                self.rollout_steps += result.num_env_steps
+            elif kind == "sac":
+                metrics, self.policy_ref = result
+                self.sac_updates += len(metrics)
+                self.policy_version = self.sac_updates
+                for m in metrics:
+                    self.window.record(m)
+            elif kind == "reward":
+                metrics, self.reward_ref = result
+                self.reward_updates += len(metrics)
+                for m in metrics:
+                    self.window.record(m)
+
+        def drain_quietly() -> None:
+            for ref in list(pending):
+                pending.pop(ref)
+                try:
+                    ray.get(ref, timeout=30)
+                except Exception:  # noqa: BLE001 - the calls of a dead actor fail; they are rebuilt anyway
+                    pass
+
+        while not self.done():
+            launch_learners()
+            launch_workers()
+            if not pending:
+                time.sleep(_WAIT_S)
+                continue
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            before = self.iteration
+            for ref in ready:
+                handle(ref)
+            now = time.perf_counter()
+            self.elapsed_s += now - last
+            last = now
+            bar.update(max(0, min(self.iteration, total) - min(before, total)))
+            # The line at the budget waits for the learners to finish, so it holds the final counters.
+            if (next_log <= self.iteration < total) or self.done():
+                span = max(now - mark["time"], 1e-9)
+                rates = {
+                    "iterations_per_s": round((self.iteration - mark["iteration"]) / span, 2),
+                    "env_steps_per_s": round((self.env_steps - mark["env"]) / span, 2),
+                    "sac_updates_per_s": round((self.sac_updates - mark["sac"]) / span, 2),
+                    "reward_updates_per_s": round((self.reward_updates - mark["reward"]) / span, 2),
+                }
+                line = self.window.line(self.counters(rates))
+                logger.log(line)
+                mark = {
+                    "time": now,
+                    "iteration": self.iteration,
+                    "env": self.env_steps,
+                    "sac": self.sac_updates,
+                    "reward": self.reward_updates,
+                }
+                next_log = (self.iteration // train.log_every + 1) * train.log_every
+                bar.set_postfix(
+                    {k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None}
+                )
+            if (next_checkpoint <= self.iteration < total) or self.done():
+                drain()
+                self.checkpoint()
+                next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
+                last = time.perf_counter()
+        drain()
+        bar.close()
+        return line
+
+
+def train_ray(
+    cfg: ExperimentConfig, mode: str = "local", resume: Path | None = None, progress: bool = True
+) -> tuple[Path, dict[str, Any]]:
+    """Train with every actor in its own process (`mode` local or cluster); `resume` continues a run."""
+    if resume is not None:
+        cfg = load_run_config(resume)
+        run_dir = Path(resume)
+    else:
+        run_dir = create_run_dir(cfg)
+    started = connect(cfg, mode)
+    try:
+        trainer = RayTrainer(cfg, run_dir, progress=progress)
+        checkpoint = latest_checkpoint(run_dir) if resume is not None else None
+        if checkpoint is not None:
+            state, replay_path = load_checkpoint(checkpoint)
+            trainer.load_state_dict(state, replay_path)
+            trainer.event("resumed", checkpoint=checkpoint.name, pid=os.getpid())
+        logger = MetricsLogger(run_dir, resume_iteration=trainer.iteration if resume is not None else None)
+        try:
+            last = trainer.run(logger)
+        finally:
+            logger.close()
+        for handle in (*trainer.workers, trainer.sac, trainer.reward, trainer.replay):
+            if handle is not None:
+                ray.kill(handle, no_restart=True)
+    finally:
+        if started:
+            ray.shutdown()
+    return run_dir, last

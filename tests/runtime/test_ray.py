@@ -1,0 +1,138 @@
+"""The Ray runtime on a real local Ray instance: layout, ratios, a killed worker, a killed driver."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.runtime.ray_runtime import train_ray
+from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
+from distributed_irl.runtime.serial import train_serial
+
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
+REPO = Path(__file__).resolve().parents[2]
+TINY = [
+    "sac.hidden_sizes=[32, 32]",
+    "sac.batch_size=32",
+    "irl.hidden_sizes=[16, 16]",
+    "irl.num_expert_episodes=2",
+    "irl.num_agent_episodes=2",
+    "env.max_steps=60",
+    "train.warmup_steps=100",
+    "train.log_every=100",
+    "train.checkpoint_every=300",
+    "train.iterations=900",
+    "runtime.chunk_steps=16",
+    "runtime.error_buffer=32",
+    "runtime.worker_cpus=0.25",
+    "runtime.reward_cpus=0.25",
+]
+
+
+def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path, *extra: str) -> ExperimentConfig:
+    cfg = load_config(REPO / "configs" / "quickstart.yaml", [*TINY, f"train.runs_dir={tmp_path}", *extra])
+    return dataclasses.replace(cfg, data=experiment_cfg.data)
+
+
+def test_local_mode_keeps_layout_names_and_ratios(
+    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
+) -> None:
+    ray_dir, last = train_ray(tiny_cfg(experiment_cfg, tmp_path, "train.name=ray"), mode="local", progress=False)
+    serial_dir, _ = train_serial(
+        tiny_cfg(experiment_cfg, tmp_path, "train.name=serial", "train.iterations=200"), progress=False
+    )
+    assert {p.name for p in ray_dir.iterdir()} >= {p.name for p in serial_dir.iterdir()}
+    serial_names = set().union(*(m.keys() for m in read_metrics(serial_dir)))
+    ray_names = set().union(*(m.keys() for m in read_metrics(ray_dir)))
+    assert serial_names <= ray_names, serial_names - ray_names
+    assert {"env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s", "weight_lag"} <= ray_names
+    # The paper's ratios hold: one SAC update per env step after warm-up, one reward update per three.
+    assert last["iteration"] == 900 and last["env_steps"] == 900
+    assert abs(last["sac_updates"] / (900 - 100) - 1.0) <= 0.1
+    assert abs(last["reward_updates"] / last["sac_updates"] - 1 / 3) <= 0.1 / 3
+    iterations = [m["iteration"] for m in read_metrics(ray_dir)]
+    assert iterations == sorted(set(iterations))
+
+
+def _kill_first(pattern: str, after_s: float, killed: list[int]) -> None:
+    deadline = time.time() + 120
+    time.sleep(after_s)
+    while time.time() < deadline:
+        out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+        if out:
+            os.kill(int(out[0]), signal.SIGKILL)
+            killed.append(int(out[0]))
+            return
+        time.sleep(0.2)
+
+
+def test_killed_rollout_worker_is_restarted(
+    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
+) -> None:
+    killed: list[int] = []
+    killer = threading.Thread(target=_kill_first, args=("ray::RolloutWorker", 6.0, killed), daemon=True)
+    killer.start()
+    run_dir, last = train_ray(
+        tiny_cfg(experiment_cfg, tmp_path, "train.name=fault", "train.iterations=1500"), mode="local", progress=False
+    )
+    killer.join(timeout=1)
+    assert killed, "no rollout worker process was found to kill"
+    assert last["iteration"] == 1500 and last["worker_restarts"] >= 1
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "worker_restarted" for e in events)
+
+
+def test_killed_driver_resumes_to_its_budget(
+    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
+) -> None:
+    overrides = [
+        *TINY,
+        "train.iterations=1800",
+        f"train.runs_dir={tmp_path}",
+        "train.name=driver",
+        f"data.cache_dir={experiment_cfg.data.cache_dir}",
+    ]
+    command = [
+        sys.executable,
+        "-m",
+        "distributed_irl.cli",
+        "train",
+        "--mode",
+        "local",
+        "--json",
+        "--config",
+        str(REPO / "configs" / "quickstart.yaml"),
+        *overrides,
+    ]
+    driver = subprocess.Popen(
+        command, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    run_dir = tmp_path / "driver"
+    deadline = time.time() + 240
+    while time.time() < deadline and driver.poll() is None:
+        folder = latest_checkpoint(run_dir) if run_dir.exists() else None
+        if folder is not None:
+            break
+        time.sleep(0.5)
+    assert driver.poll() is None, "the driver ended before its first checkpoint"
+    os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray instance it started
+    driver.wait()
+    checkpoint = latest_checkpoint(run_dir)
+    assert checkpoint is not None and 300 <= int(checkpoint.name.split("-")[1]) < 1800
+    _, last = train_ray(load_config(run_dir / "config.yaml"), mode="local", resume=run_dir, progress=False)
+    assert last["iteration"] == 1800 and last["env_steps"] == 1800
+    assert last["sac_updates"] == 1800 - 100 and last["reward_updates"] == (1800 - 100) // 3
+    iterations = [m["iteration"] for m in read_metrics(run_dir)]
+    assert iterations == sorted(set(iterations))  # nothing logged twice
+    events = [json.loads(line)["event"] for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert "resumed" in events
