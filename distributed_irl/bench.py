@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -14,18 +16,27 @@ from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 
 
-def pin_to_one_core() -> int | None:
-    """Pin this process to one CPU (Linux) so figures are per core; returns the core or None."""
+@contextlib.contextmanager
+def one_core() -> Iterator[None]:
+    """Run the block pinned to one CPU (Linux) so figures are per core; the affinity is restored after."""
     if not hasattr(os, "sched_setaffinity"):
-        return None
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return core
+        yield
+        return
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cores)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cores)
 
 
 def bench_env(cfg: ExperimentConfig, num_envs: int = 64, seconds: float = 3.0) -> dict[str, Any]:
     """Random-action steps per second of one env and of a vector of `num_envs`, features included."""
-    pin_to_one_core()
+    with one_core():
+        return _bench_env(cfg, num_envs, seconds)
+
+
+def _bench_env(cfg: ExperimentConfig, num_envs: int, seconds: float) -> dict[str, Any]:
     scene = load_scene(cfg.env.scene, cfg.data)
     rng = np.random.default_rng(cfg.seed)
 
@@ -65,6 +76,11 @@ def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]
     One core, one torch thread, the configured (paper) network sizes. Replay episodes are stood in
     for by expert trajectories with random actions: the cost depends only on their lengths.
     """
+    with one_core():
+        return _bench_learner(cfg, seconds)
+
+
+def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     import torch
 
     from distributed_irl.algos.reward_model import RewardModel
@@ -72,7 +88,6 @@ def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]
     from distributed_irl.data.demos import load_demos
     from distributed_irl.types import TransitionBatch
 
-    pin_to_one_core()
     torch.set_num_threads(1)
     rng = np.random.default_rng(cfg.seed)
     demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
@@ -112,4 +127,49 @@ def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]
         "sac_batch": size,
         "reward_episodes": cfg.irl.num_expert_episodes + cfg.irl.num_agent_episodes,
         "reward_steps_per_update": int(len(expert.obs) + len(agent.obs)),
+    }
+
+
+def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: int = 1000) -> dict[str, Any]:
+    """ReplayIRL in local mode and in serial mode on this machine, against the standalone SAC update rate.
+
+    Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
+    averaged over the metrics lines after warm-up. Run directories go to a temporary folder.
+    """
+    import dataclasses
+    import tempfile
+
+    from distributed_irl.runtime.ray_runtime import train_ray
+    from distributed_irl.runtime.run_dir import read_metrics
+    from distributed_irl.runtime.serial import train_serial
+
+    def steady_rate(run_dir: Any) -> float:
+        lines = [m for m in read_metrics(run_dir) if m["iteration"] > warmup_steps + cfg.train.log_every]
+        first, last = lines[0], lines[-1]
+        return (last["iteration"] - first["iteration"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
+
+    standalone = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
+    with tempfile.TemporaryDirectory() as root:
+        train = dataclasses.replace(
+            cfg.train,
+            algo="replay_irl",
+            iterations=iterations,
+            warmup_steps=warmup_steps,
+            runs_dir=root,
+            checkpoint_every=iterations,
+        )
+        local_dir, _ = train_ray(
+            dataclasses.replace(cfg, train=dataclasses.replace(train, name="local")), mode="local", progress=False
+        )
+        local = steady_rate(local_dir)
+        serial_dir, _ = train_serial(
+            dataclasses.replace(cfg, train=dataclasses.replace(train, name="serial")), progress=False
+        )
+        serial = steady_rate(serial_dir)
+    return {
+        "local_iterations_per_s": round(local, 2),
+        "serial_iterations_per_s": round(serial, 2),
+        "standalone_sac_updates_per_s": standalone,
+        "ratio_local_to_standalone_sac": round(local / standalone, 3),
+        "num_rollout_workers": cfg.runtime.num_rollout_workers,
     }

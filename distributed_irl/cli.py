@@ -197,6 +197,13 @@ def cmd_bench_learner(args: argparse.Namespace) -> None:
     _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
 
 
+def cmd_bench_system(args: argparse.Namespace) -> None:
+    from distributed_irl.bench import bench_system
+
+    result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
+    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+
+
 # --------------------------------------------------------------------------- train
 
 
@@ -290,6 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench_learner.add_argument("--json", action="store_true", help="print JSON")
     _add_config_args(bench_learner)
     bench_learner.set_defaults(func=cmd_bench_learner)
+    bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
+    bench_system.add_argument("--iterations", type=int, default=3000, help="budget of each run (default 3000)")
+    bench_system.add_argument("--warmup-steps", type=int, default=1000, help="warm-up of each run (default 1000)")
+    bench_system.add_argument("--json", action="store_true", help="print JSON")
+    _add_config_args(bench_system)
+    bench_system.set_defaults(func=cmd_bench_system)
     return parser
 
 

@@ -27,7 +27,7 @@ from distributed_irl.types import EpisodeBatch
 def relabel_rewards(reward_net: torch.nn.Module, next_obs: np.ndarray | torch.Tensor) -> np.ndarray:
     """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient)."""
     with torch.no_grad():
-        return reward_net(torch.as_tensor(next_obs, dtype=torch.float32)).numpy()
+        return reward_net(torch.tensor(next_obs, dtype=torch.float32)).numpy()  # a copy: Ray's arrays are read-only
 
 
 def expert_log_density(sigma_t: float, action_dim: int) -> float:

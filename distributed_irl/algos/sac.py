@@ -49,12 +49,15 @@ def to_tensor_batch(batch: TransitionBatch, device: torch.device | str = "cpu") 
         **dict.fromkeys(_BOOL_FIELDS, torch.bool),
         **dict.fromkeys(_INT_FIELDS, torch.int64),
     }
-    return TransitionBatch(
-        **{
-            name: None if value is None else torch.as_tensor(value, dtype=dtypes[name], device=device)
-            for name, value in batch._asdict().items()
-        }
-    )
+
+    def convert(name: str, value: Any) -> torch.Tensor | None:
+        if value is None:
+            return None
+        if isinstance(value, np.ndarray) and not value.flags.writeable:
+            value = np.array(value)  # torch cannot share read-only memory (Ray's object store hands those out)
+        return torch.as_tensor(value, dtype=dtypes[name], device=device)
+
+    return TransitionBatch(**{name: convert(name, value) for name, value in batch._asdict().items()})
 
 
 def td_target(

@@ -55,6 +55,8 @@ from distributed_irl.types import Weights
 
 _ACTOR_ERRORS = (RayActorError,)
 _WAIT_S = 0.05
+_MIN_BACKOFF_S = 0.002
+_MAX_BACKOFF_S = 0.05
 
 
 class _SACLearner:
@@ -74,12 +76,16 @@ class _SACLearner:
         if reward_weights is not None:
             self.learner.set_reward_weights(reward_weights)
         metrics = []
+        backoff = _MIN_BACKOFF_S
         while len(metrics) < num_updates:
             batch = ray.get(self.pending.popleft())
-            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
             if batch is None:  # rate-limited: the env has not paid for this update yet
-                time.sleep(0.002)
+                time.sleep(backoff)  # back off, so waiting does not eat the CPU the reward learner needs
+                backoff = min(2 * backoff, _MAX_BACKOFF_S)
+                self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
                 continue
+            backoff = _MIN_BACKOFF_S
+            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
             metrics.append(self.learner.update(batch))
         return metrics, ray.put(self.learner.weights())
 
@@ -107,11 +113,14 @@ class _RewardLearner:
     def train(self, num_updates: int, policy_weights: Weights) -> tuple[list[dict[str, float]], Any]:
         self.learner.set_policy_weights(policy_weights)
         metrics = []
+        backoff = _MIN_BACKOFF_S
         while len(metrics) < num_updates:
             episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
             if episodes is None:
-                time.sleep(0.005)
+                time.sleep(backoff)
+                backoff = min(2 * backoff, _MAX_BACKOFF_S)
                 continue
+            backoff = _MIN_BACKOFF_S
             metrics.append(self.learner.update(episodes))
         return metrics, ray.put(self.learner.weights())
 

@@ -1,0 +1,79 @@
+"""A training job submitted to a Ray head started inside the test (what `ray job submit` does)."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from distributed_irl.config import ExperimentConfig
+from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
+
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
+REPO = Path(__file__).resolve().parents[2]
+RAY = str(Path(sys.executable).parent / "ray")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_job_submission_trains_on_a_cluster(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
+    import ray
+    from ray.job_submission import JobStatus, JobSubmissionClient
+
+    if ray.is_initialized():  # `ray stop` below ends every Ray process of this machine
+        ray.shutdown()
+    port, dashboard = free_port(), free_port()
+    head = [RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2"]
+    head += [
+        "--include-dashboard=true",
+        "--dashboard-host=127.0.0.1",
+        f"--dashboard-port={dashboard}",
+        "--disable-usage-stats",
+    ]
+    subprocess.run(head, check=True, capture_output=True, timeout=120)
+    try:
+        client = JobSubmissionClient(f"http://127.0.0.1:{dashboard}")
+        overrides = [
+            "sac.hidden_sizes=[32,32]",
+            "sac.batch_size=32",
+            "irl.hidden_sizes=[16,16]",
+            "irl.num_expert_episodes=2",
+            "irl.num_agent_episodes=2",
+            "env.max_steps=60",
+            "train.warmup_steps=100",
+            "train.iterations=400",
+            "train.log_every=100",
+            "runtime.worker_cpus=0.25",
+            "runtime.reward_cpus=0.25",
+            f"train.runs_dir={tmp_path}",
+            "train.name=job",
+            f"data.cache_dir={experiment_cfg.data.cache_dir}",
+        ]
+        entrypoint = (
+            f"{sys.executable} -m distributed_irl.cli train --mode cluster --json --config configs/quickstart.yaml "
+            + " ".join(f"'{o}'" for o in overrides)
+        )
+        job = client.submit_job(
+            entrypoint=entrypoint,
+            runtime_env={"working_dir": str(REPO), "excludes": [".venv", "data/cache", "runs", "reports", ".git"]},
+        )
+        deadline = time.time() + 300
+        status = client.get_job_status(job)
+        while status not in {JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED} and time.time() < deadline:
+            time.sleep(2)
+            status = client.get_job_status(job)
+        logs = client.get_job_logs(job)
+        assert status == JobStatus.SUCCEEDED, logs[-3000:]
+        run_dir = tmp_path / "job"
+        assert read_metrics(run_dir)[-1]["iteration"] == 400
+        assert latest_checkpoint(run_dir) is not None
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
