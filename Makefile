@@ -13,11 +13,11 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-# The main job (for now serial; later issues move it to local Ray mode with evaluation and a report).
+# The main job: a quickstart ReplayIRL training in local Ray mode (evaluation and a report come later).
 demo: $(STAMP)
 	$(BIN)/distributed-irl data prepare
 	$(BIN)/distributed-irl data demos --scene students001
-	$(BIN)/distributed-irl train --config configs/quickstart.yaml --mode serial train.name=quickstart-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/distributed-irl train --config configs/quickstart.yaml --mode local train.name=quickstart-$$(date +%Y%m%d-%H%M%S)
 
 lint: $(STAMP)
 	$(BIN)/ruff check distributed_irl tests

@@ -66,6 +66,6 @@ def test_sac_reaches_the_goal_in_an_empty_scene(tmp_path: Path) -> None:
     trainer = SerialTrainer(cfg, tmp_path / "runs" / "empty", progress=False)
     while trainer.iteration < cfg.train.iterations:
         trainer.iterate()
-    learned = run_episodes(core, pedestrians, lambda obs: trainer.sac.act(obs, deterministic=True))
+    learned = run_episodes(core, pedestrians, lambda obs: trainer.sac.sac.act(obs, deterministic=True))
     assert learned.success.mean() >= 0.75, learned.success
     assert learned.length[learned.success].mean() < 40  # straight at the goal: 1.2 m at up to 1.5 m/s is 20 steps

@@ -64,9 +64,11 @@ def test_local_mode_keeps_layout_names_and_ratios(
     assert iterations == sorted(set(iterations))
 
 
-def _kill_first(pattern: str, after_s: float, killed: list[int]) -> None:
+def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
+    """Once the run has logged its first line, SIGKILL the first process matching `pattern`."""
     deadline = time.time() + 120
-    time.sleep(after_s)
+    while time.time() < deadline and not (metrics.exists() and metrics.read_text().strip()):
+        time.sleep(0.1)
     while time.time() < deadline:
         out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
         if out:
@@ -80,7 +82,8 @@ def test_killed_rollout_worker_is_restarted(
     ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
 ) -> None:
     killed: list[int] = []
-    killer = threading.Thread(target=_kill_first, args=("ray::RolloutWorker", 6.0, killed), daemon=True)
+    metrics = tmp_path / "fault" / "metrics.jsonl"
+    killer = threading.Thread(target=_kill_first, args=("ray::RolloutWorker", metrics, killed), daemon=True)
     killer.start()
     run_dir, last = train_ray(
         tiny_cfg(experiment_cfg, tmp_path, "train.name=fault", "train.iterations=1500"), mode="local", progress=False

@@ -100,7 +100,7 @@ def test_cli_train_and_resume(
         f"data.cache_dir={experiment_cfg.data.cache_dir}",
     ]
     assert main([*args, *overrides]) == 0
-    assert main(["train", "--resume", str(tmp_path / "cli"), "--json"]) == 0  # already at its budget: a no-op
+    assert main(["train", "--mode", "serial", "--resume", str(tmp_path / "cli"), "--json"]) == 0  # at its budget
     assert main([*args, *overrides]) == 2  # the directory holds a run
     assert "already holds a run" in capsys.readouterr().err
 
