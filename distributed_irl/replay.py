@@ -84,7 +84,7 @@ class EpisodeReplay:
         for episode_id in np.unique(ids).tolist():
             mine = np.flatnonzero(ids == episode_id)
             if episode_id not in self._open:
-                if steps[mine[0]] != 0:
+                if steps[mine[0]] != 0 or episode_id in self._complete:  # no start, or an id already taken
                     continue
                 self._open[episode_id] = []
             self._open[episode_id].append(slots[mine])

@@ -45,7 +45,7 @@ class SACLearner:
         return self.sac.num_updates
 
     def set_reward_weights(self, weights: Weights) -> None:
-        if self.reward_net is not None and weights.version > self.reward_version:
+        if self.reward_net is not None and weights.version != self.reward_version:
             load_numpy_state_dict(self.reward_net, weights.arrays)
             self.reward_version = weights.version
 
@@ -99,7 +99,7 @@ class RewardLearner:
         return self.model.num_updates
 
     def set_policy_weights(self, weights: Weights) -> None:
-        if weights.version > self.policy_version:
+        if weights.version != self.policy_version:
             load_numpy_state_dict(self.policy, weights.arrays)
             self.policy_version = weights.version
 

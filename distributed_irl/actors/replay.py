@@ -113,6 +113,10 @@ class ReplayBuffer:
         """Count one sample for a consumer that needs no data (det-MEDIRL's reward step); False while limited."""
         return self._take(consumer)
 
+    def refund(self, consumer: str, count: int) -> None:
+        """Give back samples a consumer took but will never use (prefetched batches dropped at a checkpoint)."""
+        self.limits[consumer].samples -= count
+
     def counters(self) -> dict[str, int]:
         out = {"inserted": self.num_inserted, "stored": len(self.replay), "episodes": self.replay.num_complete_episodes}
         out.update({f"{name}_samples": limit.samples for name, limit in self.limits.items()})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -17,8 +18,11 @@ from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.types import Chunk, EpisodeStats, TransitionBatch, Weights
 
 ACTION_DIM = 2
-_EPISODE_ID_STRIDE = 1 << 40
-"""Episode ids are worker_index * stride + a local counter, so workers never collide."""
+_COUNTER_BITS = 31
+_INCARNATION_BITS = 20
+"""Episode ids are (worker index, incarnation, counter) in bits 51+, 31-50 and 0-30. The incarnation is
+drawn from the OS at every start, so a worker that Ray restarts (same arguments) never reuses the ids
+of episodes its previous life left in the replay."""
 
 
 class RolloutWorker:
@@ -52,14 +56,16 @@ class RolloutWorker:
         self.rollout_rng = np.random.default_rng(rollout_seq)
         self.noise = torch.Generator().manual_seed(int(noise_seq.generate_state(1)[0]))
         self.worker_index = worker_index
-        self.episode_ids = worker_index * _EPISODE_ID_STRIDE + np.arange(num_envs, dtype=np.int64)
+        incarnation = int.from_bytes(os.urandom(3), "little") % (1 << _INCARNATION_BITS)
+        self.id_base = (worker_index << (_INCARNATION_BITS + _COUNTER_BITS)) | (incarnation << _COUNTER_BITS)
+        self.episode_ids = self.id_base + np.arange(num_envs, dtype=np.int64)
         self.next_episode = num_envs
         self.episode_return = np.zeros(num_envs)
         self.num_steps = 0
 
     def set_weights(self, weights: Weights) -> None:
-        """Adopt newer policy weights (older or equal versions are ignored)."""
-        if weights.version > self.policy_version:
+        """Adopt the given policy weights unless they are the ones in use (after a rebuild versions go back)."""
+        if weights.version != self.policy_version:
             load_numpy_state_dict(self.policy, weights.arrays)
             self.policy_version = weights.version
 
@@ -117,8 +123,7 @@ class RolloutWorker:
                         )
                     )
                 count = int(done.sum())
-                base = self.worker_index * _EPISODE_ID_STRIDE + self.next_episode
-                self.episode_ids[done] = base + np.arange(count)
+                self.episode_ids[done] = self.id_base + self.next_episode + np.arange(count)
                 self.next_episode += count
                 self.episode_return[done] = 0.0
             self.obs = next_obs
@@ -139,6 +144,7 @@ class RolloutWorker:
             "rollout_rng": self.rollout_rng.bit_generator.state,
             "noise": self.noise.get_state(),
             "episode_ids": torch.as_tensor(self.episode_ids),
+            "id_base": self.id_base,
             "next_episode": self.next_episode,
             "episode_return": torch.as_tensor(self.episode_return),
             "num_steps": self.num_steps,
@@ -153,6 +159,7 @@ class RolloutWorker:
         self.rollout_rng.bit_generator.state = state["rollout_rng"]
         self.noise.set_state(state["noise"])
         self.episode_ids = state["episode_ids"].numpy().copy()
+        self.id_base = int(state["id_base"])
         self.next_episode = int(state["next_episode"])
         self.episode_return = state["episode_return"].numpy().copy()
         self.num_steps = int(state["num_steps"])

@@ -30,6 +30,26 @@ def relabel_rewards(reward_net: torch.nn.Module, next_obs: np.ndarray | torch.Te
         return reward_net(torch.tensor(next_obs, dtype=torch.float32)).numpy()  # a copy: Ray's arrays are read-only
 
 
+def unique_rows(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of `obs` and, per row, the index of its distinct row (exact).
+
+    Episodes of the binary risk features repeat few distinct states (16 expert episodes of 8k
+    steps hold about 650), so nets evaluated on the distinct rows cost a fraction of the full
+    batch. Binary rows are compared as packed bits, others byte for byte.
+
+    Returns:
+        states: (U, F) float32 distinct rows; inverse: (M,) int64 with obs[i] == states[inverse[i]].
+    """
+    obs = np.ascontiguousarray(obs, dtype=np.float32)
+    binary = obs.astype(bool)
+    keys = np.packbits(binary, axis=1) if np.array_equal(obs, binary) else obs.view(np.uint8).reshape(len(obs), -1)
+    keys = np.ascontiguousarray(keys)
+    _, first, inverse = np.unique(
+        keys.view(np.dtype((np.void, keys.shape[1]))).ravel(), return_index=True, return_inverse=True
+    )
+    return obs[first], inverse.astype(np.int64).ravel()
+
+
 def expert_log_density(sigma_t: float, action_dim: int) -> float:
     """log pi_E = -d log(sigma_T sqrt(2 pi)): the constant expert action density (NOTES §4.3 item 6)."""
     return -action_dim * math.log(sigma_t * math.sqrt(2 * math.pi))

@@ -13,6 +13,7 @@ from distributed_irl.algos.replay_irl import (
     feature_rmse,
     relabel_rewards,
     replay_irl_loss,
+    unique_rows,
 )
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
@@ -56,17 +57,32 @@ class RewardModel:
         self.num_updates += 1
         return float(self.scheduler.get_last_lr()[0])
 
+    def _rewards(
+        self, expert: EpisodeBatch, agent: EpisodeBatch
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """R_theta on every expert and agent step, computed once per distinct state (exact, much cheaper).
+
+        Returns the expert rewards, the agent rewards, the distinct states and each agent step's state index.
+        """
+        states, inverse = unique_rows(np.concatenate([np.asarray(expert.obs), np.asarray(agent.obs)]))
+        states_t = torch.as_tensor(states)
+        rewards = self.net(states_t)
+        index = torch.as_tensor(inverse)
+        split = len(expert.obs)
+        return rewards[index[:split]], rewards[index[split:]], states_t, index[split:]
+
     def update_replay_irl(
         self, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
         """One ReplayIRL step on n_E expert and n_B replay episodes (numpy batches)."""
         expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        expert_reward, agent_reward, states, agent_index = self._rewards(expert, agent)
         with torch.no_grad():
-            agent_log_prob = policy.log_prob(agent_t.obs, agent_t.action)
+            agent_log_prob = policy.log_prob(states, agent_t.action, obs_index=agent_index)
         loss, metrics = replay_irl_loss(
-            self.net(expert_t.obs),
+            expert_reward,
             expert_t,
-            self.net(agent_t.obs),
+            agent_reward,
             agent_t,
             agent_log_prob,
             self.log_expert_density,
@@ -81,9 +97,8 @@ class RewardModel:
     def update_det_medirl(self, expert: EpisodeBatch, agent: EpisodeBatch) -> dict[str, float]:
         """One det-MEDIRL batch gradient step on expert and freshly rolled-out episodes."""
         expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
-        loss, metrics = det_medirl_loss(
-            self.net(expert_t.obs), expert_t, self.net(agent_t.obs), agent_t, self.cfg.gamma
-        )
+        expert_reward, agent_reward, _, _ = self._rewards(expert, agent)
+        loss, metrics = det_medirl_loss(expert_reward, expert_t, agent_reward, agent_t, self.cfg.gamma)
         metrics["reward_lr"] = self._step(loss)
         metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
         return metrics

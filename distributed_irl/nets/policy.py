@@ -82,20 +82,23 @@ class TanhGaussianPolicy(nn.Module):
         log_prob = (-0.5 * eps.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)
         return torch.tanh(u), log_prob
 
-    def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def log_prob(self, obs: torch.Tensor, action: torch.Tensor, obs_index: torch.Tensor | None = None) -> torch.Tensor:
         """Log-density of given actions, e.g. stored ones re-scored by the IRL reward learner.
 
         The action is clipped to +-ACTION_CLIP before atanh, so saturated actions get a large but
         finite density. Call under `torch.no_grad()` when no gradient into the policy is wanted.
 
         Args:
-            obs: (B, F) float32.
+            obs: (B, F) float32, or (U, F) distinct states when `obs_index` is given.
             action: (B, A) float32 in [-1, 1].
+            obs_index: (B,) int64, the state of each action among `obs` (the net then runs on U states).
 
         Returns:
             (B,) float32 log pi(a|s), summed over action dims, tanh Jacobian included.
         """
         mean, log_std = self(obs)
+        if obs_index is not None:
+            mean, log_std = mean[obs_index], log_std[obs_index]
         u = torch.atanh(action.clamp(-ACTION_CLIP, ACTION_CLIP))
         z = (u - mean) * torch.exp(-log_std)
         return (-0.5 * z.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)

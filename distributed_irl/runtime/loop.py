@@ -19,10 +19,10 @@ EPISODE_WINDOW = 100
 
 
 def env_step_budget(train: TrainConfig) -> int:
-    """Env steps that go through the replay: iterations (ReplayIRL, SAC) or iterations x env steps (det-MEDIRL)."""
+    """Env steps that go through the replay: iterations x num_envs (ReplayIRL, SAC) or x det_medirl_env_steps."""
     if train.algo == "det_medirl":
         return train.iterations * train.det_medirl_env_steps
-    return train.iterations
+    return train.iterations * train.num_envs
 
 
 def make_rate_limits(train: TrainConfig, error_buffer: float = 0.0) -> dict[str, RateLimiter]:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import ray
 import torch
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import RayActorError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
@@ -53,8 +53,8 @@ from distributed_irl.runtime.serial import (
 )
 from distributed_irl.types import Weights
 
-_ACTOR_ERRORS = (RayActorError,)
 _WAIT_S = 0.05
+_MAX_REBUILDS = 3
 _MIN_BACKOFF_S = 0.002
 _MAX_BACKOFF_S = 0.05
 
@@ -67,9 +67,8 @@ class _SACLearner:
         self.learner = make_sac_learner(cfg, run_seeds(cfg))
         self.replay = replay
         self.batch_size = cfg.sac.batch_size
-        self.pending: deque[Any] = deque(
-            replay.sample.remote(self.batch_size, "sac") for _ in range(cfg.runtime.prefetch)
-        )
+        self.prefetch = cfg.runtime.prefetch
+        self.pending: deque[Any] = deque()
 
     def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
         """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
@@ -77,6 +76,8 @@ class _SACLearner:
             self.learner.set_reward_weights(reward_weights)
         metrics = []
         backoff = _MIN_BACKOFF_S
+        while len(self.pending) < self.prefetch:
+            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
         while len(metrics) < num_updates:
             batch = ray.get(self.pending.popleft())
             if batch is None:  # rate-limited: the env has not paid for this update yet
@@ -91,6 +92,13 @@ class _SACLearner:
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
+
+    def settle(self) -> None:
+        """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
+        restored run owes the rate limiter nothing."""
+        granted = sum(batch is not None for batch in ray.get(list(self.pending)))
+        self.pending.clear()
+        ray.get(self.replay.refund.remote("sac", granted))
 
     def state_dict(self) -> dict[str, Any]:
         return self.learner.state_dict()
@@ -229,7 +237,8 @@ class RayTrainer:
 
     @property
     def iteration(self) -> int:
-        return self.reward_updates if self.cfg.train.algo == "det_medirl" else self.inserted
+        train = self.cfg.train
+        return self.reward_updates if train.algo == "det_medirl" else self.inserted // train.num_envs
 
     @property
     def env_steps(self) -> int:
@@ -265,6 +274,7 @@ class RayTrainer:
     # ------------------------------------------------------------------ checkpoints
 
     def state_dict(self) -> dict[str, Any]:
+        ray.get(self.sac.settle.remote())
         states = ray.get([self.sac.state_dict.remote(), self.replay.state_dict.remote()])
         return {
             "iteration": self.iteration,
@@ -306,6 +316,8 @@ class RayTrainer:
 
     def rebuild_from_checkpoint(self, reason: str) -> None:
         """A learner or the replay died: start all three afresh from the last checkpoint (or from scratch)."""
+        if self.actor_rebuilds >= _MAX_REBUILDS:
+            raise RuntimeError(f"{self.run_dir}: giving up after {self.actor_rebuilds} rebuilds; last: {reason}")
         for handle in (self.sac, self.reward, self.replay):
             if handle is not None:
                 ray.kill(handle, no_restart=True)
@@ -316,6 +328,7 @@ class RayTrainer:
             self.load_state_dict(state, replay_path)
         else:
             self.inserted = self.rollout_steps = self.sac_updates = self.reward_updates = 0
+        self.sent_versions = [-1] * len(self.workers)  # the policy went back to the checkpoint's
         self.actor_rebuilds += 1
         self.event("learners_restored", reason=reason, checkpoint=folder.name if folder else None)
 
@@ -334,6 +347,7 @@ class RayTrainer:
         )
         pending: dict[Any, tuple[str, int]] = {}
         sac_launched, reward_launched = self.sac_updates, self.reward_updates  # a resumed run starts from its counters
+        failures = [0] * len(self.workers)
         chunk_size = rt.chunk_steps * train.num_envs
         next_log = (self.iteration // train.log_every + 1) * train.log_every
         next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
@@ -386,31 +400,42 @@ class RayTrainer:
                 reward_launched += 1
 
         def drain() -> None:
+            """Finish every call in flight: learners first (fed the chunks they may still need), then workers."""
+            while any(kind in ("sac", "reward") for kind, _ in pending.values()):
+                launch_workers()
+                for ref in ray.wait(list(pending), num_returns=1, timeout=1.0)[0]:
+                    if ref in pending:
+                        handle(ref)
             while pending:
                 for ref in ray.wait(list(pending), num_returns=len(pending))[0]:
-                    handle(ref)
+                    if ref in pending:
+                        handle(ref)
 
         def handle(ref: Any) -> None:
             nonlocal sac_launched, reward_launched
             kind, index = pending.pop(ref)
             try:
                 result = ray.get(ref)
-            except _ACTOR_ERRORS + (RayTaskError,) as exc:
-                if kind in ("chunk", "rollout") and isinstance(exc, RayActorError):
+            except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
+                if kind in ("chunk", "rollout"):
                     self.worker_restarts += 1
+                    failures[index] += 1
+                    if failures[index] > rt.max_worker_restarts + 1:
+                        raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
                     self.sent_versions[index] = -1  # the restarted worker needs the weights again
                     self.event("worker_restarted", worker=index, error=type(exc).__name__)
                     time.sleep(1.0)  # give Ray the moment it needs to bring the process back
                     if kind == "rollout":
+                        drain_quietly()
                         self.rebuild_from_checkpoint(f"roll-out worker {index} died during det-MEDIRL roll-outs")
                         sac_launched, reward_launched = self.sac_updates, self.reward_updates
                     return
-                if isinstance(exc, RayActorError) or kind in ("sac", "reward"):
-                    drain_quietly()
-                    self.rebuild_from_checkpoint(f"{kind} actor failed: {type(exc).__name__}")
-                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
-                    return
-                raise
+                drain_quietly()
+                self.rebuild_from_checkpoint(f"{kind} actor died: {type(exc).__name__}")
+                sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                return
+            if kind in ("chunk", "rollout"):
+                failures[index] = 0
             if kind == "chunk":
                 stored = ray.get(self.replay.add.remote(result.transitions))
                 self.inserted += stored
@@ -453,7 +478,8 @@ class RayTrainer:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             before = self.iteration
             for ref in ready:
-                handle(ref)
+                if ref in pending:  # a rebuild may have dropped it
+                    handle(ref)
             now = time.perf_counter()
             self.elapsed_s += now - last
             last = now

@@ -122,14 +122,14 @@ def save_checkpoint(
         torch.save(state, staging / "state.pt")
         if write_replay is not None:
             write_replay(staging / "replay.arrow")
-        if final.exists():
-            shutil.rmtree(final)
+        if final.exists():  # the same iteration again (after a rebuild): keep it until the new one is in place
+            os.replace(final, root / f".old-{final.name}")
         os.replace(staging, final)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     _write_text_atomic(root / "latest", final.name + "\n")
-    for old in root.glob("iter-*"):
+    for old in [*root.glob("iter-*"), *root.glob(".old-*")]:
         if old != final:
             shutil.rmtree(old, ignore_errors=True)
     return final

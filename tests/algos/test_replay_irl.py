@@ -5,7 +5,13 @@ import math
 import numpy as np
 import torch
 
-from distributed_irl.algos.replay_irl import det_medirl_loss, expert_log_density, feature_rmse, replay_irl_loss
+from distributed_irl.algos.replay_irl import (
+    det_medirl_loss,
+    expert_log_density,
+    feature_rmse,
+    replay_irl_loss,
+    unique_rows,
+)
 from distributed_irl.algos.reward_model import RewardModel
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
@@ -128,3 +134,45 @@ def test_reward_learner_ranks_the_expert_feature_higher() -> None:
     assert model.num_updates == 150
     lr = cfg.lr * cfg.lr_decay**150
     assert abs(model.scheduler.get_last_lr()[0] - lr) < 1e-12
+
+
+def test_unique_rows_is_exact_for_binary_and_real_rows() -> None:
+    rng = np.random.default_rng(1)
+    binary = (rng.random((500, 80)) < 0.05).astype(np.float32)
+    binary[250:] = binary[:250]
+    real = rng.normal(size=(50, 3)).astype(np.float32).repeat(4, axis=0)
+    for obs in (binary, real):
+        states, inverse = unique_rows(obs)
+        np.testing.assert_array_equal(states[inverse], obs)
+        assert len(np.unique(states, axis=0)) == len(states) < len(obs)
+
+
+def test_deduplicated_update_equals_the_plain_loss() -> None:
+    rng = np.random.default_rng(2)
+    cfg = IRLConfig(hidden_sizes=(16,))
+    model = RewardModel(6, 2, cfg, seed=0)
+    policy = TanhGaussianPolicy(6, 2, (8,), -20.0, 2.0)
+
+    def batch(n: int) -> EpisodeBatch:
+        obs = (rng.random((n, 6)) < 0.3).astype(np.float32)
+        return EpisodeBatch(
+            obs, rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32), np.arange(n), np.zeros(n, np.int64), 1
+        )
+
+    expert, agent = batch(40), batch(30)
+    e = torch.as_tensor(expert.obs)
+    a = torch.as_tensor(agent.obs)
+    with torch.no_grad():
+        log_pi = policy.log_prob(a, torch.as_tensor(agent.action))
+        expected, _ = replay_irl_loss(
+            model.net(e),
+            episodes([40], e),
+            model.net(a),
+            episodes([30], a),
+            log_pi,
+            model.log_expert_density,
+            cfg.gamma,
+        )
+    metrics = model.update_replay_irl(expert, agent, policy)
+    assert abs(metrics["reward_loss"] - float(expected)) < 1e-5
+    assert abs(metrics["agent_log_prob_mean"] - float(log_pi.mean())) < 1e-5

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -11,24 +10,18 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.config import load_config
 from distributed_irl.runtime.ray_runtime import train_ray
 from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
 from distributed_irl.runtime.serial import train_serial
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
-TINY = [
-    "sac.hidden_sizes=[32, 32]",
-    "sac.batch_size=32",
-    "irl.hidden_sizes=[16, 16]",
-    "irl.num_expert_episodes=2",
-    "irl.num_agent_episodes=2",
-    "env.max_steps=60",
-    "train.warmup_steps=100",
+SCHEDULE = (
     "train.log_every=100",
     "train.checkpoint_every=300",
     "train.iterations=900",
@@ -36,21 +29,12 @@ TINY = [
     "runtime.error_buffer=32",
     "runtime.worker_cpus=0.25",
     "runtime.reward_cpus=0.25",
-]
+)
 
 
-def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path, *extra: str) -> ExperimentConfig:
-    cfg = load_config(REPO / "configs" / "quickstart.yaml", [*TINY, f"train.runs_dir={tmp_path}", *extra])
-    return dataclasses.replace(cfg, data=experiment_cfg.data)
-
-
-def test_local_mode_keeps_layout_names_and_ratios(
-    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
-) -> None:
-    ray_dir, last = train_ray(tiny_cfg(experiment_cfg, tmp_path, "train.name=ray"), mode="local", progress=False)
-    serial_dir, _ = train_serial(
-        tiny_cfg(experiment_cfg, tmp_path, "train.name=serial", "train.iterations=200"), progress=False
-    )
+def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
+    ray_dir, last = train_ray(tiny_cfg(*SCHEDULE, "train.name=ray"), mode="local", progress=False)
+    serial_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "train.name=serial", "train.iterations=200"), progress=False)
     assert {p.name for p in ray_dir.iterdir()} >= {p.name for p in serial_dir.iterdir()}
     serial_names = set().union(*(m.keys() for m in read_metrics(serial_dir)))
     ray_names = set().union(*(m.keys() for m in read_metrics(ray_dir)))
@@ -78,15 +62,17 @@ def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
         time.sleep(0.2)
 
 
-def test_killed_rollout_worker_is_restarted(
-    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
-) -> None:
+def test_killed_rollout_worker_is_restarted(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
     killed: list[int] = []
     metrics = tmp_path / "fault" / "metrics.jsonl"
     killer = threading.Thread(target=_kill_first, args=("ray::RolloutWorker", metrics, killed), daemon=True)
     killer.start()
     run_dir, last = train_ray(
-        tiny_cfg(experiment_cfg, tmp_path, "train.name=fault", "train.iterations=1500"), mode="local", progress=False
+        # Checkpoints every 60 iterations, inside the 100-step warm-up too: a cut must never wait on
+        # a learner the rate limit holds back.
+        tiny_cfg(*SCHEDULE, "train.name=fault", "train.iterations=1500", "train.checkpoint_every=60"),
+        mode="local",
+        progress=False,
     )
     killer.join(timeout=1)
     assert killed, "no rollout worker process was found to kill"
@@ -95,16 +81,8 @@ def test_killed_rollout_worker_is_restarted(
     assert any(e["event"] == "worker_restarted" for e in events)
 
 
-def test_killed_driver_resumes_to_its_budget(
-    ray_local: object, experiment_cfg: ExperimentConfig, tmp_path: Path
-) -> None:
-    overrides = [
-        *TINY,
-        "train.iterations=1800",
-        f"train.runs_dir={tmp_path}",
-        "train.name=driver",
-        f"data.cache_dir={experiment_cfg.data.cache_dir}",
-    ]
+def test_killed_driver_resumes_to_its_budget(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
+    overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=1800", "train.name=driver")
     command = [
         sys.executable,
         "-m",

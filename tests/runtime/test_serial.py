@@ -1,39 +1,23 @@
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 
 from distributed_irl.cli import main
-from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.config import load_config
 from distributed_irl.replay import load_replay
 from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, read_metrics
 from distributed_irl.runtime.serial import SerialTrainer, train_serial
 
 REPO = Path(__file__).resolve().parents[2]
-TINY = [
-    "sac.hidden_sizes=[32, 32]",
-    "sac.batch_size=32",
-    "irl.hidden_sizes=[16, 16]",
-    "irl.num_expert_episodes=2",
-    "irl.num_agent_episodes=2",
-    "env.max_steps=60",
-    "train.warmup_steps=100",
-    "train.log_every=50",
-    "train.checkpoint_every=100",
-    "train.iterations=300",
-]
+SCHEDULE = ("train.log_every=50", "train.checkpoint_every=100", "train.iterations=300")
 
 
-def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path, *extra: str) -> ExperimentConfig:
-    cfg = load_config(REPO / "configs" / "quickstart.yaml", [*TINY, f"train.runs_dir={tmp_path}", *extra])
-    return dataclasses.replace(cfg, data=experiment_cfg.data)
-
-
-def test_serial_run_leaves_a_complete_run_directory(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
-    cfg = tiny_cfg(experiment_cfg, tmp_path, "train.name=full")
+def test_serial_run_leaves_a_complete_run_directory(tiny_cfg: Any, tmp_path: Path) -> None:
+    cfg = tiny_cfg(*SCHEDULE, "train.name=full")
     run_dir, last = train_serial(cfg, progress=False)
     assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "run.json", "metrics.jsonl", "tb", "checkpoints"}
     assert load_config(run_dir / "config.yaml") == cfg
@@ -58,10 +42,10 @@ def test_serial_run_leaves_a_complete_run_directory(experiment_cfg: ExperimentCo
     assert replay_path is not None and len(load_replay(replay_path)) == 300 and state["iteration"] == 300
 
 
-def test_resume_continues_exactly_where_it_stopped(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
-    straight_dir, straight = train_serial(tiny_cfg(experiment_cfg, tmp_path, "train.name=straight"), progress=False)
+def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path) -> None:
+    straight_dir, straight = train_serial(tiny_cfg(*SCHEDULE, "train.name=straight"), progress=False)
 
-    cfg = tiny_cfg(experiment_cfg, tmp_path, "train.name=killed")
+    cfg = tiny_cfg(*SCHEDULE, "train.name=killed")
     from distributed_irl.runtime.run_dir import create_run_dir
 
     run_dir = create_run_dir(cfg)
@@ -88,17 +72,9 @@ def test_resume_continues_exactly_where_it_stopped(experiment_cfg: ExperimentCon
     assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150, 200, 250, 300]  # nothing logged twice
 
 
-def test_cli_train_and_resume(
-    experiment_cfg: ExperimentConfig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_cli_train_and_resume(tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     args = ["train", "--mode", "serial", "--json", "--config", str(REPO / "configs" / "quickstart.yaml")]
-    overrides = [
-        *TINY,
-        "train.iterations=120",
-        f"train.runs_dir={tmp_path}",
-        "train.name=cli",
-        f"data.cache_dir={experiment_cfg.data.cache_dir}",
-    ]
+    overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=120", "train.name=cli")
     assert main([*args, *overrides]) == 0
     assert main(["train", "--mode", "serial", "--resume", str(tmp_path / "cli"), "--json"]) == 0  # at its budget
     assert main([*args, *overrides]) == 2  # the directory holds a run
@@ -106,7 +82,7 @@ def test_cli_train_and_resume(
 
 
 @pytest.mark.parametrize("algo", ["det_medirl", "sac_handcrafted"])
-def test_baselines_run(experiment_cfg: ExperimentConfig, tmp_path: Path, algo: str) -> None:
+def test_baselines_run(tiny_cfg: Any, tmp_path: Path, algo: str) -> None:
     extra = [
         f"train.algo={algo}",
         f"train.name={algo}",
@@ -116,7 +92,7 @@ def test_baselines_run(experiment_cfg: ExperimentConfig, tmp_path: Path, algo: s
     ]
     if algo == "sac_handcrafted":
         extra = [f"train.algo={algo}", f"train.name={algo}", "train.iterations=200"]
-    _, last = train_serial(tiny_cfg(experiment_cfg, tmp_path, *extra), progress=False)
+    _, last = train_serial(tiny_cfg(*SCHEDULE, *extra), progress=False)
     if algo == "det_medirl":
         assert last["reward_updates"] == 4
         # Every env step is counted: 4 x 50 SAC steps plus the roll-outs (2 episodes of at most 60 steps each).
