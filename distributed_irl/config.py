@@ -338,8 +338,8 @@ class RuntimeConfig:
     """SAC updates per learner call; the policy is published (one ray.put) after each call."""
     reward_updates_per_call: int = 4
     """Reward updates per reward-learner call; its weights are published after each call."""
-    prefetch: int = 4
-    """Batch requests the SAC learner keeps in flight to the replay."""
+    prefetch: int = 8
+    """Batches the SAC learner asks the replay for in one request (one request is always in flight)."""
     error_buffer: int = 256
     """Samples a consumer may run ahead of (or behind) its rate before the replay makes it (or the writers) wait."""
     num_cpus: int | None = None

@@ -103,6 +103,13 @@ class ReplayBuffer:
             return None
         return self.replay.sample(batch_size, self.rng)
 
+    def sample_many(self, batch_size: int, count: int, consumer: str = "sac") -> list[TransitionBatch]:
+        """Up to `count` batches, as many as the rate limit grants now (one remote call for several updates)."""
+        batches: list[TransitionBatch] = []
+        while len(batches) < count and (batch := self.sample(batch_size, consumer)) is not None:
+            batches.append(batch)
+        return batches
+
     def sample_episodes(self, num_episodes: int, consumer: str = "reward") -> EpisodeBatch | None:
         """Whole completed episodes, or None while rate-limited or none has completed yet."""
         if self.replay.num_complete_episodes == 0 or not self._take(consumer):

@@ -68,7 +68,12 @@ class _SACLearner:
         self.replay = replay
         self.batch_size = cfg.sac.batch_size
         self.prefetch = cfg.runtime.prefetch
-        self.pending: deque[Any] = deque()
+        self.request: Any = None
+        """The one request in flight: up to `prefetch` batches, as many as the rate limit grants."""
+        self.ready: deque[Any] = deque()
+
+    def _ask(self) -> None:
+        self.request = self.replay.sample_many.remote(self.batch_size, self.prefetch, "sac")
 
     def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
         """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
@@ -76,18 +81,19 @@ class _SACLearner:
             self.learner.set_reward_weights(reward_weights)
         metrics = []
         backoff = _MIN_BACKOFF_S
-        while len(self.pending) < self.prefetch:
-            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
+        if self.request is None:
+            self._ask()
         while len(metrics) < num_updates:
-            batch = ray.get(self.pending.popleft())
-            if batch is None:  # rate-limited: the env has not paid for this update yet
-                time.sleep(backoff)  # back off, so waiting does not eat the CPU the reward learner needs
-                backoff = min(2 * backoff, _MAX_BACKOFF_S)
-                self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
-                continue
-            backoff = _MIN_BACKOFF_S
-            self.pending.append(self.replay.sample.remote(self.batch_size, "sac"))
-            metrics.append(self.learner.update(batch))
+            if not self.ready:
+                granted = ray.get(self.request)
+                self._ask()  # the next request travels while these batches train
+                if not granted:  # rate-limited: the env has not paid for these updates yet
+                    time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
+                    backoff = min(2 * backoff, _MAX_BACKOFF_S)
+                    continue
+                backoff = _MIN_BACKOFF_S
+                self.ready.extend(granted)
+            metrics.append(self.learner.update(self.ready.popleft()))
         return metrics, ray.put(self.learner.weights())
 
     def publish(self) -> Any:
@@ -96,8 +102,9 @@ class _SACLearner:
     def settle(self) -> None:
         """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
         restored run owes the rate limiter nothing."""
-        granted = sum(batch is not None for batch in ray.get(list(self.pending)))
-        self.pending.clear()
+        granted = len(self.ready) + (len(ray.get(self.request)) if self.request is not None else 0)
+        self.ready.clear()
+        self.request = None
         ray.get(self.replay.refund.remote("sac", granted))
 
     def state_dict(self) -> dict[str, Any]:
