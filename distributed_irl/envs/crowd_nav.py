@@ -103,7 +103,6 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = gym.spaces.Box(0.0, 1.0, (self.core.num_features,), np.float32)
         self.state: CrowdState | None = None
         self._renderer: Any = None
-        self._last_obs: Observation | None = None
 
     @property
     def num_pedestrians(self) -> int:
@@ -121,14 +120,14 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             pedestrian = int(self.np_random.integers(self.num_pedestrians))
         self.state, obs = self.core.reset(np.array([pedestrian]))
-        self._last_obs = obs
+        if self._renderer is not None:
+            self._renderer.reset_trail()  # a new episode draws a new trail
         return obs.features[0], episode_info(obs, self.state, 0)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         self.state, obs = self.core.step(self.state, np.asarray(action, dtype=np.float64)[None])
-        self._last_obs = obs
         info = episode_info(obs, self.state, 0)
         return obs.features[0], float(obs.reward[0]), bool(obs.terminated[0]), bool(obs.truncated[0]), info
 

@@ -56,7 +56,6 @@ class CrowdNavVectorEnv(VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self.state: CrowdState | None = None
-        self._pedestrian_pool: np.ndarray | None = None
 
     def _draw(self, indices: np.ndarray) -> np.ndarray:
         num = self.core.scene.num_pedestrians
