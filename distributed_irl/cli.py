@@ -17,6 +17,15 @@ class CommandError(RuntimeError):
     """A command cannot do what was asked; the message is printed as one line."""
 
 
+def _finish(
+    parser: argparse.ArgumentParser, func: Callable[[argparse.Namespace], None], json_help: str = "print JSON"
+) -> None:
+    """What every subcommand has: --json, --config, KEY=VALUE overrides, and the function it runs."""
+    parser.add_argument("--json", action="store_true", help=json_help)
+    _add_config_args(parser)
+    parser.set_defaults(func=func)
+
+
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="YAML config file (default: the built-in defaults)")
     parser.add_argument(
@@ -26,6 +35,10 @@ def _add_config_args(parser: argparse.ArgumentParser) -> None:
 
 def _config(args: argparse.Namespace) -> ExperimentConfig:
     return load_config(args.config, args.overrides)
+
+
+def _key_values(payload: dict[str, Any]) -> str:
+    return "\n".join(f"{key}: {value}" for key, value in payload.items())
 
 
 def _print(payload: Any, as_json: bool, text: Callable[[Any], str]) -> None:
@@ -187,21 +200,21 @@ def cmd_bench_env(args: argparse.Namespace) -> None:
     from distributed_irl.bench import bench_env
 
     result = bench_env(_config(args), num_envs=args.num_envs, seconds=args.seconds)
-    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+    _print(result, args.json, _key_values)
 
 
 def cmd_bench_learner(args: argparse.Namespace) -> None:
     from distributed_irl.bench import bench_learner
 
     result = bench_learner(_config(args), seconds=args.seconds)
-    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+    _print(result, args.json, _key_values)
 
 
 def cmd_bench_system(args: argparse.Namespace) -> None:
     from distributed_irl.bench import bench_system
 
     result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
-    _print(result, args.json, lambda r: "\n".join(f"{k}: {v}" for k, v in r.items()))
+    _print(result, args.json, _key_values)
 
 
 # --------------------------------------------------------------------------- train
@@ -249,14 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
     info = data.add_parser("info", help="per-scene counts, removals per cleaning rule, duration and speeds")
     for sub, func in ((prepare, cmd_data_prepare), (info, cmd_data_info)):
         sub.add_argument("--scenes", nargs="+", default=None, help="scenes to process (default: all configured)")
-        sub.add_argument("--json", action="store_true", help="print JSON instead of a table")
-        _add_config_args(sub)
-        sub.set_defaults(func=func)
+        _finish(sub, func, "print JSON instead of a table")
     demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
     demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
-    demos.add_argument("--json", action="store_true", help="print JSON")
-    _add_config_args(demos)
-    demos.set_defaults(func=cmd_data_demos)
+    _finish(demos, cmd_data_demos)
 
     render = commands.add_parser("render", help="write a video of one episode (MP4 or GIF)")
     render.add_argument("--scene", required=True, help="scene name")
@@ -266,9 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--run", default=None, help="drive the agent with this run's trained policy (default: ground truth)"
     )
     render.add_argument("--checkpoint", default=None, help="checkpoint folder of the run (default: its latest)")
-    render.add_argument("--json", action="store_true", help="print JSON")
-    _add_config_args(render)
-    render.set_defaults(func=cmd_render)
+    _finish(render, cmd_render)
 
     train = commands.add_parser("train", help="train ReplayIRL, det-MEDIRL or SAC (hand-crafted reward)")
     train.add_argument(
@@ -279,9 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
         "cluster (what `ray job submit` runs); serial: the single-process reference",
     )
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
-    train.add_argument("--json", action="store_true", help="print the final metrics as JSON (no progress bar)")
-    _add_config_args(train)
-    train.set_defaults(func=cmd_train)
+    _finish(train, cmd_train, "print the final metrics as JSON (no progress bar)")
 
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"
@@ -289,20 +294,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench_env = bench.add_parser("env", help="env steps per second on one core, one env and a vector")
     bench_env.add_argument("--num-envs", type=int, default=64, help="vector size (default 64)")
     bench_env.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
-    bench_env.add_argument("--json", action="store_true", help="print JSON")
-    _add_config_args(bench_env)
-    bench_env.set_defaults(func=cmd_bench_env)
+    _finish(bench_env, cmd_bench_env)
     bench_learner = bench.add_parser("learner", help="SAC and reward updates per second on one core (paper sizes)")
     bench_learner.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
-    bench_learner.add_argument("--json", action="store_true", help="print JSON")
-    _add_config_args(bench_learner)
-    bench_learner.set_defaults(func=cmd_bench_learner)
+    _finish(bench_learner, cmd_bench_learner)
     bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
     bench_system.add_argument("--iterations", type=int, default=3000, help="budget of each run (default 3000)")
     bench_system.add_argument("--warmup-steps", type=int, default=1000, help="warm-up of each run (default 1000)")
-    bench_system.add_argument("--json", action="store_true", help="print JSON")
-    _add_config_args(bench_system)
-    bench_system.set_defaults(func=cmd_bench_system)
+    _finish(bench_system, cmd_bench_system)
     return parser
 
 
