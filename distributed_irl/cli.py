@@ -248,6 +248,51 @@ def cmd_train(args: argparse.Namespace) -> None:
     _print(result, args.json, text)
 
 
+# --------------------------------------------------------------------------- evaluation
+
+SUMMARY_COLUMNS = (
+    ("success", "success", "{:.3f}"),
+    ("intimate_intrusions", "intimate", "{:.1f}"),
+    ("personal_intrusions", "personal", "{:.1f}"),
+    ("drift_mean_m", "drift_m", "{:.2f}"),
+    ("time_to_goal_s", "time_to_goal_s", "{:.1f}"),
+    ("path_length_m", "path_m", "{:.1f}"),
+    ("min_distance_m", "min_dist_m", "{:.2f}"),
+)
+
+
+def _summary_text(summaries: list[dict[str, Any]]) -> str:
+    lines = []
+    for summary in summaries:
+        lines.append(f"{summary['run_dir']} ({summary['algo']}, seed {summary['seed']}, {summary['checkpoint']}):")
+        header = ["scene", "method", "episodes", *(name for _, name, _ in SUMMARY_COLUMNS)]
+        rows = [
+            [scene, method, str(m["episodes"])]
+            + [("n/a" if m[key] is None else fmt.format(m[key])) for key, _, fmt in SUMMARY_COLUMNS]
+            for scene, methods in summary["scenes"].items()
+            for method, m in methods.items()
+        ]
+        widths = [max(len(x) for x in col) for col in zip(header, *rows)]
+        lines += ["  " + "  ".join(x.rjust(w) for x, w in zip(row, widths)) for row in [header, *rows]]
+    lines.append("(per-episode means; intrusions are pedestrian-steps inside the zone; tables in <run>/eval/)")
+    return "\n".join(lines)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from distributed_irl.runtime.evaluation import evaluate_runs
+    from distributed_irl.runtime.run_dir import json_safe
+
+    summaries = evaluate_runs(
+        [Path(run) for run in args.run],
+        args.scenes,
+        checkpoint=args.checkpoint,
+        mode=args.mode,
+        num_workers=args.workers,
+        progress=not args.json,
+    )
+    _print(json_safe(summaries), args.json, _summary_text)
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -287,6 +332,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
     _finish(train, cmd_train, "print the final metrics as JSON (no progress bar)")
+
+    evaluate = commands.add_parser(
+        "evaluate", help="replace every pedestrian of the test scenes by the policy and by the ground truth"
+    )
+    evaluate.add_argument("--run", nargs="+", required=True, metavar="RUN_DIR", help="run directories to evaluate")
+    evaluate.add_argument("--checkpoint", default=None, help="checkpoint folder name or path (default: the latest)")
+    evaluate.add_argument(
+        "--scenes", nargs="+", default=["students003", "zara"], help="test scenes (default: students003 zara)"
+    )
+    evaluate.add_argument("--mode", choices=["local", "cluster"], default="local", help="start a local Ray or join one")
+    evaluate.add_argument(
+        "--workers", type=int, default=None, help="evaluation actors (default: runtime.num_rollout_workers)"
+    )
+    evaluate.add_argument("--json", action="store_true", help="print the summaries as JSON (no progress bar)")
+    evaluate.set_defaults(func=cmd_evaluate)
 
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"

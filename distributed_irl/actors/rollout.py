@@ -171,7 +171,7 @@ class RolloutWorker:
         core = self.env.core
         pedestrians = self.rollout_rng.integers(core.scene.num_pedestrians, size=num_episodes)
 
-        def act(obs: np.ndarray) -> np.ndarray:
+        def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
             with torch.no_grad():
                 return self.policy.deterministic(torch.as_tensor(obs)).numpy()
 

@@ -17,6 +17,22 @@ def select(state: CrowdState, index: np.ndarray) -> CrowdState:
 
 
 @dataclass(frozen=True)
+class StepTrace:
+    """What followed each action of `Rollouts.episodes`, row for row (the state after the step)."""
+
+    pos: np.ndarray
+    """(N, 2) float64 agent position."""
+    ground_truth_pos: np.ndarray
+    """(N, 2) float64 where the replaced pedestrian really was at that frame."""
+    nearest_distance: np.ndarray
+    """(N,) float64 metres to the nearest present pedestrian (inf if none)."""
+    num_intimate: np.ndarray
+    """(N,) int64 pedestrians within [0, 0.5] m."""
+    num_personal: np.ndarray
+    """(N,) int64 pedestrians within (0.5, 1.2] m."""
+
+
+@dataclass(frozen=True)
 class Rollouts:
     """E complete episodes run side by side."""
 
@@ -32,6 +48,8 @@ class Rollouts:
     """(E,) int64 steps in collision."""
     length: np.ndarray
     """(E,) int64 steps until the episode ended."""
+    trace: StepTrace
+    """The outcome of every step, aligned with the rows of `episodes`."""
 
     @property
     def success(self) -> np.ndarray:
@@ -39,11 +57,14 @@ class Rollouts:
         return self.terminated & (self.num_collisions == 0)
 
 
-def run_episodes(core: CrowdCore, pedestrians: np.ndarray, act: Callable[[np.ndarray], np.ndarray]) -> Rollouts:
+def run_episodes(
+    core: CrowdCore, pedestrians: np.ndarray, act: Callable[[np.ndarray, CrowdState], np.ndarray]
+) -> Rollouts:
     """Roll out one episode per pedestrian to its end, stepping the unfinished ones together.
 
     Args:
-        act: maps (B, F) float32 observations to (B, 2) actions in [-1, 1].
+        act: maps (B, F) float32 observations and the B simulator states to (B, 2) actions in
+            [-1, 1] (a policy reads the observations; the ground-truth tracker reads the states).
     """
     pedestrians = np.asarray(pedestrians, dtype=np.int64)
     num = len(pedestrians)
@@ -51,16 +72,18 @@ def run_episodes(core: CrowdCore, pedestrians: np.ndarray, act: Callable[[np.nda
     features = obs.features
     alive = np.arange(num)
     obs_chunks, action_chunks, episode_chunks, step_chunks = [], [], [], []
+    trace_chunks: list[tuple[np.ndarray, ...]] = []
     terminated = np.zeros(num, bool)
     collisions = np.zeros(num, np.int64)
     length = np.zeros(num, np.int64)
     while len(alive):
-        action = np.asarray(act(features), dtype=np.float32)
+        action = np.asarray(act(features, state), dtype=np.float32)
         obs_chunks.append(features)
         action_chunks.append(action)
         episode_chunks.append(alive)
         step_chunks.append(state.step.copy())
         state, obs = core.step(state, action)
+        trace_chunks.append((state.pos, obs.ground_truth_pos, obs.nearest_distance, obs.num_intimate, obs.num_personal))
         done = obs.terminated | obs.truncated
         if np.any(done):
             ended = alive[done]
@@ -80,4 +103,5 @@ def run_episodes(core: CrowdCore, pedestrians: np.ndarray, act: Callable[[np.nda
         episode=episode[order],
         num_episodes=num,
     )
-    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length)
+    trace = StepTrace(*(np.concatenate(field)[order] for field in zip(*trace_chunks, strict=True)))
+    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length, trace)

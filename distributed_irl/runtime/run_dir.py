@@ -42,11 +42,22 @@ def git_commit() -> str:
     return sha.strip() + ("-dirty" if dirty.strip() else "")
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     with os.fdopen(fd, "w") as handle:
         handle.write(text)
     os.replace(tmp, path)
+
+
+def json_safe(value: Any) -> Any:
+    """`value` with every non-finite float replaced by None, so the JSON is standard."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item) for item in value]
+    return value
 
 
 def create_run_dir(cfg: ExperimentConfig) -> Path:
@@ -60,7 +71,7 @@ def create_run_dir(cfg: ExperimentConfig) -> Path:
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(cfg, run_dir / "config.yaml")
     info = {"git_commit": git_commit(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": sys.argv}
-    _write_text_atomic(run_dir / "run.json", json.dumps(info, indent=2) + "\n")
+    write_text_atomic(run_dir / "run.json", json.dumps(info, indent=2) + "\n")
     return run_dir
 
 
@@ -85,13 +96,12 @@ class MetricsLogger:
                 for line in self.path.read_text().splitlines()
                 if line and json.loads(line)["iteration"] <= resume_iteration
             ]
-            _write_text_atomic(self.path, "".join(line + "\n" for line in kept))
+            write_text_atomic(self.path, "".join(line + "\n" for line in kept))
         self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
 
     def log(self, metrics: dict[str, Any]) -> None:
-        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
         with self.path.open("a") as handle:
-            handle.write(json.dumps(clean) + "\n")
+            handle.write(json.dumps(json_safe(metrics)) + "\n")
         step = int(metrics["iteration"])
         for key, value in metrics.items():
             if key != "iteration" and isinstance(value, (int, float)) and math.isfinite(value):
@@ -128,7 +138,7 @@ def save_checkpoint(
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    _write_text_atomic(root / "latest", final.name + "\n")
+    write_text_atomic(root / "latest", final.name + "\n")
     for old in [*root.glob("iter-*"), *root.glob(".old-*")]:
         if old != final:
             shutil.rmtree(old, ignore_errors=True)

@@ -60,12 +60,12 @@ def test_sac_reaches_the_goal_in_an_empty_scene(tmp_path: Path) -> None:
     assert scene.num_pedestrians == 12
     core = CrowdCore(scene, cfg.env, cfg.features)
     pedestrians = np.arange(scene.num_pedestrians)
-    random = run_episodes(core, pedestrians, lambda obs: np.random.default_rng(0).uniform(-1, 1, (len(obs), 2)))
+    random = run_episodes(core, pedestrians, lambda obs, state: np.random.default_rng(0).uniform(-1, 1, (len(obs), 2)))
     assert random.success.mean() < 0.2
 
     trainer = SerialTrainer(cfg, tmp_path / "runs" / "empty", progress=False)
     while trainer.iteration < cfg.train.iterations:
         trainer.iterate()
-    learned = run_episodes(core, pedestrians, lambda obs: trainer.sac.sac.act(obs, deterministic=True))
+    learned = run_episodes(core, pedestrians, lambda obs, state: trainer.sac.sac.act(obs, deterministic=True))
     assert learned.success.mean() >= 0.75, learned.success
     assert learned.length[learned.success].mean() < 40  # straight at the goal: 1.2 m at up to 1.5 m/s is 20 steps

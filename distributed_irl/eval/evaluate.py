@@ -1,0 +1,108 @@
+"""`Evaluator`: replaces pedestrians of the test scenes by a policy (or by the ground truth) and measures.
+
+A plain class: `runtime/evaluation.py` runs copies of it as Ray actors and writes the tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
+from distributed_irl.data.scenes import load_scene, write_parquet_atomic
+from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.eval.metrics import episode_metrics
+from distributed_irl.features.risk import feature_dim
+from distributed_irl.nets.mlp import load_numpy_state_dict
+from distributed_irl.nets.policy import TanhGaussianPolicy
+
+GROUND_TRUTH = "ground_truth"
+"""The method name of the human reference rows (the replaced pedestrian's own path)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySpec:
+    """What an evaluator needs to rebuild a trained policy: its architecture and numpy weights."""
+
+    sac: SACConfig
+    arrays: dict[str, np.ndarray]
+
+
+class Evaluator:
+    """Crowd cores of the test scenes under one env and feature config; evaluates chunks of pedestrians."""
+
+    def __init__(
+        self,
+        env_cfg: EnvConfig,
+        features_cfg: FeaturesConfig,
+        data_cfg: DataConfig,
+        scenes: list[str],
+        torch_threads: int = 1,
+    ) -> None:
+        torch.set_num_threads(torch_threads)
+        self.features_cfg = features_cfg
+        self.cores = {
+            name: CrowdCore(load_scene(name, data_cfg), dataclasses.replace(env_cfg, scene=name), features_cfg)
+            for name in scenes
+        }
+
+    def num_pedestrians(self) -> dict[str, int]:
+        return {name: core.scene.num_pedestrians for name, core in self.cores.items()}
+
+    def evaluate(self, scene: str, pedestrians: np.ndarray, policy: PolicySpec | None) -> dict[str, np.ndarray]:
+        """Metric columns (see `episode_metrics`) of one episode per pedestrian, run to its end.
+
+        `policy` None replays the ground truth through the env's tracker; otherwise the policy acts
+        deterministically (its mean action).
+        """
+        core = self.cores[scene]
+        pedestrians = np.asarray(pedestrians, dtype=np.int64)
+        if policy is None:
+
+            def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
+                return core.ground_truth_action(state)
+
+        else:
+            sac = policy.sac
+            net = TanhGaussianPolicy(
+                feature_dim(self.features_cfg), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max
+            )
+            load_numpy_state_dict(net, policy.arrays)
+            net.eval()
+
+            def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
+                with torch.no_grad():
+                    return net.deterministic(torch.as_tensor(obs)).numpy()
+
+        rollouts = run_episodes(core, pedestrians, act)
+        return episode_metrics(rollouts, core.start_pos[pedestrians], core.dt)
+
+
+def metrics_table(columns: dict[str, np.ndarray], **constants: Any) -> pa.Table:
+    """An Arrow table of `episode_metrics` columns, with `constants` (run, method, scene, ...) on every row."""
+    num = len(columns["pedestrian"])
+    arrays: dict[str, pa.Array] = {key: pa.array([value] * num) for key, value in constants.items()}
+    for key, value in columns.items():
+        if value.ndim == 2:
+            arrays[key] = pa.FixedSizeListArray.from_arrays(pa.array(value.reshape(-1)), value.shape[1])
+        else:
+            arrays[key] = pa.array(value)
+    return pa.table(arrays)
+
+
+def write_table(tables: list[pa.Table], path: Path) -> None:
+    write_parquet_atomic(pa.concat_tables(tables), path)
+
+
+def read_table(path: str | Path) -> pa.Table:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no evaluation table; run `distributed-irl evaluate --run {path.parents[1]}`")
+    return pq.read_table(path)

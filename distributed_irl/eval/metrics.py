@@ -1,0 +1,145 @@
+"""Per-episode evaluation metrics and their aggregation over seeds (pure numpy and scipy).
+
+The paper's Results section: success (goal reached with no collision), intimate ([0, 0.5] m) and
+personal ((0.5, 1.2] m) intrusions counted per step per pedestrian, drift (L2 distance to the
+replaced pedestrian's true position) over the first 10 s, time to goal and path length, plus
+the minimum distance to any pedestrian. Seeds are the unit of replication: a method's figure
+on a scene is the mean over seeds of each seed's mean over episodes, with a t-interval over seeds.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from distributed_irl.envs.rollouts import Rollouts
+
+DRIFT_HORIZON_S = 10.0
+"""Drift is reported at every step of the first this many seconds."""
+SCALAR_METRICS = (
+    "success",
+    "num_collisions",
+    "intimate_intrusions",
+    "personal_intrusions",
+    "drift_mean_m",
+    "time_to_goal_s",
+    "path_length_m",
+    "min_distance_m",
+)
+"""The per-episode numbers that `aggregate` summarises (time to goal over the episodes that reached it)."""
+
+
+def drift_steps(dt: float) -> int:
+    return int(round(DRIFT_HORIZON_S / dt))
+
+
+def episode_metrics(rollouts: Rollouts, start_pos: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """One row per episode of `rollouts`, as columns.
+
+    Args:
+        start_pos: (E, 2) where each agent started (the step before the first traced position).
+        dt: seconds per step.
+
+    Columns: pedestrian, success, reached_goal, num_collisions, intimate_intrusions and
+    personal_intrusions (sums over steps of the pedestrians inside each zone after the step),
+    drift_m ((E, H) metres at steps 1..H of the first 10 s, NaN after the episode ended),
+    drift_mean_m (mean of drift_m over the steps that exist), time_to_goal_s (NaN if the goal was
+    not reached), path_length_m, min_distance_m (NaN if nobody was ever present), episode_steps.
+    """
+    trace = rollouts.trace
+    length = rollouts.length
+    num = len(length)
+    starts = np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64)
+    step_in_episode = np.arange(len(trace.pos)) - np.repeat(starts, length)
+    episode = np.repeat(np.arange(num), length)
+
+    def per_episode_sum(values: np.ndarray) -> np.ndarray:
+        return np.bincount(episode, weights=values, minlength=num)
+
+    previous = np.empty_like(trace.pos)
+    previous[1:] = trace.pos[:-1]
+    previous[starts] = start_pos
+    path_length = per_episode_sum(np.linalg.norm(trace.pos - previous, axis=1))
+
+    horizon = drift_steps(dt)
+    drift = np.full((num, horizon), np.nan)
+    early = step_in_episode < horizon
+    drift[episode[early], step_in_episode[early]] = np.linalg.norm(
+        trace.pos[early] - trace.ground_truth_pos[early], axis=1
+    )
+    drift_mean = np.nanmean(drift, axis=1)  # every episode has at least one step
+
+    nearest = np.full(num, np.inf)
+    np.minimum.at(nearest, episode, trace.nearest_distance)
+    return {
+        "pedestrian": rollouts.pedestrians.astype(np.int64),
+        "success": rollouts.success,
+        "reached_goal": rollouts.terminated,
+        "num_collisions": rollouts.num_collisions.astype(np.int64),
+        "intimate_intrusions": per_episode_sum(trace.num_intimate).astype(np.int64),
+        "personal_intrusions": per_episode_sum(trace.num_personal).astype(np.int64),
+        "drift_m": drift,
+        "drift_mean_m": drift_mean,
+        "time_to_goal_s": np.where(rollouts.terminated, length * dt, np.nan),
+        "path_length_m": path_length,
+        "min_distance_m": np.where(np.isfinite(nearest), nearest, np.nan),
+        "episode_steps": length.astype(np.int64),
+    }
+
+
+def t_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Mean and half-width of the Student-t confidence interval of the mean (NaNs dropped).
+
+    The half-width is NaN with fewer than two values and 0 when they are all equal.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    values = values[~np.isnan(values)]
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    mean = float(values.mean())
+    if len(values) < 2:
+        return mean, float("nan")
+    sem = float(values.std(ddof=1)) / np.sqrt(len(values))
+    return mean, float(stats.t.ppf(0.5 + confidence / 2, len(values) - 1) * sem)
+
+
+def seed_means(rows: dict[str, np.ndarray], keys: tuple[str, ...] = SCALAR_METRICS) -> dict[str, float]:
+    """Each metric's mean over the episodes of one seed (NaN-aware: time to goal counts reached goals)."""
+    out: dict[str, float] = {}
+    for key in keys:
+        values = np.asarray(rows[key], dtype=np.float64)
+        out[key] = float(np.nanmean(values)) if np.any(~np.isnan(values)) else float("nan")
+    return out
+
+
+def aggregate(per_seed: list[dict[str, float]], confidence: float = 0.95) -> dict[str, dict[str, Any]]:
+    """Mean, 95% CI half-width and seed count of every metric, from one `seed_means` dict per seed."""
+    keys = per_seed[0].keys() if per_seed else ()
+    out: dict[str, dict[str, Any]] = {}
+    for key in keys:
+        mean, half = t_interval(np.array([seed[key] for seed in per_seed]), confidence)
+        out[key] = {"mean": mean, "ci95": half, "num_seeds": len(per_seed)}
+    return out
+
+
+def drift_band(curves: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Mean drift curve and its CI half-width at each step, from (seeds, H) per-seed mean curves."""
+    mean = np.full(curves.shape[1], np.nan)
+    half = np.full(curves.shape[1], np.nan)
+    for step in range(curves.shape[1]):
+        mean[step], half[step] = t_interval(curves[:, step], confidence)
+    return mean, half
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to `window` points (shorter at the start), NaNs ignored."""
+    values = np.asarray(values, dtype=np.float64)
+    valid = ~np.isnan(values)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(valid, values, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(valid)])
+    index = np.arange(1, len(values) + 1)
+    lo = np.maximum(index - window, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (sums[index] - sums[lo]) / (counts[index] - counts[lo])

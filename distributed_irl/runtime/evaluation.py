@@ -1,0 +1,146 @@
+"""`evaluate_runs`: every pedestrian of the test scenes, for each run and for the ground truth, on Ray actors.
+
+Each run gets `<run>/eval/episodes.parquet` (one row per method, scene and pedestrian: the run's
+policy and the ground truth it is compared with) and `<run>/eval/summary.json` (per-scene means).
+The ground truth is computed once per distinct env config and shared by the runs that use it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import ray
+from tqdm import tqdm
+
+from distributed_irl.config import config_to_dict
+from distributed_irl.eval.evaluate import GROUND_TRUTH, Evaluator, PolicySpec, metrics_table, write_table
+from distributed_irl.eval.metrics import seed_means
+from distributed_irl.nets.mlp import numpy_state_dict
+from distributed_irl.runtime.ray_runtime import connect
+from distributed_irl.runtime.run_dir import (
+    json_safe,
+    latest_checkpoint,
+    load_policy,
+    load_run_config,
+    write_text_atomic,
+)
+
+CHUNK_EPISODES = 64
+"""Pedestrians per evaluation task: big enough to batch the env, small enough to balance the actors."""
+
+
+def _checkpoint_folder(run_dir: Path, checkpoint: str | None) -> Path:
+    if checkpoint is None:
+        folder = latest_checkpoint(run_dir)
+        if folder is None:
+            raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
+        return folder
+    folder = Path(checkpoint)
+    if not folder.is_dir():
+        folder = run_dir / "checkpoints" / checkpoint
+    if not (folder / "state.pt").exists():
+        raise FileNotFoundError(f"{folder}: not a checkpoint folder (no state.pt)")
+    return folder
+
+
+def evaluate_runs(
+    run_dirs: list[Path],
+    scenes: list[str],
+    checkpoint: str | None = None,
+    mode: str = "local",
+    num_workers: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Evaluate each run's policy and the ground truth; returns one summary per run (also in summary.json)."""
+    runs = []
+    for run_dir in run_dirs:
+        cfg = load_run_config(run_dir)
+        unknown = [s for s in scenes if s not in cfg.data.scenes]
+        if unknown:
+            raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
+        folder = _checkpoint_folder(run_dir, checkpoint)
+        _, policy = load_policy(run_dir, folder)
+        env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
+        runs.append((run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key))
+    first_cfg = runs[0][1]
+    started = connect(first_cfg, mode)
+    try:
+        workers = num_workers or first_cfg.runtime.num_rollout_workers
+        pools: dict[str, list[Any]] = {}
+        for _, cfg, _, _, env_key in runs:
+            if env_key not in pools:
+                remote = ray.remote(num_cpus=cfg.runtime.worker_cpus)(Evaluator)
+                pools[env_key] = [
+                    remote.remote(cfg.env, cfg.features, cfg.data, scenes, cfg.train.torch_threads)
+                    for _ in range(workers)
+                ]
+        sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
+        # Tasks: (env key, run index or None for the ground truth, scene, pedestrians).
+        tasks: list[tuple[str, int | None, str, np.ndarray]] = []
+        for key in pools:
+            for index in [None, *(i for i, run in enumerate(runs) if run[4] == key)]:
+                for scene in scenes:
+                    everyone = np.arange(sizes[key][scene])
+                    tasks.extend(
+                        (key, index, scene, chunk)
+                        for chunk in np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
+                    )
+        pending: dict[Any, int] = {}
+        for number, (key, index, scene, chunk) in enumerate(tasks):
+            pool = pools[key]
+            spec = None if index is None else runs[index][3]
+            pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
+        results: dict[int, dict[str, np.ndarray]] = {}
+        total = sum(len(task[3]) for task in tasks)
+        with tqdm(total=total, desc="evaluate", unit="episode", disable=not progress) as bar:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                number = pending.pop(done[0])
+                results[number] = ray.get(done[0])
+                bar.update(len(tasks[number][3]))
+        for pool in pools.values():
+            for actor in pool:
+                ray.kill(actor)
+    finally:
+        if started:
+            ray.shutdown()
+
+    summaries = []
+    for index, (run_dir, cfg, folder, _, key) in enumerate(runs):
+        tables = []
+        summary: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "algo": cfg.train.algo,
+            "seed": cfg.seed,
+            "checkpoint": folder.name,
+            "scenes": {},
+        }
+        for scene in scenes:
+            for method, who in ((cfg.train.algo, index), (GROUND_TRUTH, None)):
+                parts = [
+                    results[n] for n, task in enumerate(tasks) if task[0] == key and task[1] == who and task[2] == scene
+                ]
+                columns = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+                tables.append(
+                    metrics_table(
+                        columns,
+                        run=run_dir.name,
+                        method=method,
+                        seed=cfg.seed if who is not None else -1,
+                        checkpoint=folder.name,
+                        scene=scene,
+                    )
+                )
+                summary["scenes"].setdefault(scene, {})[method] = {
+                    "episodes": len(columns["pedestrian"]),
+                    **seed_means(columns),
+                }
+        out = run_dir / "eval"
+        out.mkdir(exist_ok=True)
+        write_table(tables, out / "episodes.parquet")
+        write_text_atomic(out / "summary.json", json.dumps(json_safe(summary), indent=2) + "\n")
+        summaries.append(summary)
+    return summaries
