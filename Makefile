@@ -13,11 +13,15 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-# The main job: a quickstart ReplayIRL training in local Ray mode (evaluation and a report come later).
+# The main job: a quickstart ReplayIRL training in local Ray mode on students001, evaluation on every
+# pedestrian of students003 and zara, and the report (about 10 minutes on 2 cores).
+DEMO := quickstart-$(shell date +%Y%m%d-%H%M%S)
 demo: $(STAMP)
 	$(BIN)/distributed-irl data prepare
 	$(BIN)/distributed-irl data demos --scene students001
-	$(BIN)/distributed-irl train --config configs/quickstart.yaml --mode local train.name=quickstart-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/distributed-irl train --config configs/quickstart.yaml --mode local train.name=$(DEMO)
+	$(BIN)/distributed-irl evaluate --run runs/$(DEMO) --scenes students003 zara
+	$(BIN)/distributed-irl report --runs runs/$(DEMO) --out reports/$(DEMO) --command "make demo"
 
 lint: $(STAMP)
 	$(BIN)/ruff check distributed_irl tests
@@ -28,4 +32,4 @@ test: lint
 	$(BIN)/python -m pytest -m "not gpu"
 
 clean:
-	rm -rf $(VENV) data/cache runs .pytest_cache
+	rm -rf $(VENV) data/cache runs reports reproduce .pytest_cache

@@ -3,7 +3,7 @@ defaults: replayirl.yaml
 sac:
   batch_size: 256
 train:
-  iterations: 5000
+  iterations: 15000
   warmup_steps: 1000
   log_every: 500
-  checkpoint_every: 5000
+  checkpoint_every: 15000

@@ -293,6 +293,32 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     _print(json_safe(summaries), args.json, _summary_text)
 
 
+def _report_text(report: dict[str, Any]) -> str:
+    from distributed_irl.eval.report import LABELS
+
+    lines = [f"wrote {report['path']}"]
+    for scene, methods in report["summary"].items():
+        parts = []
+        for method, info in methods.items():
+            m = info["metrics"]
+            success, intimate, drift = (m[k]["mean"] for k in ("success", "intimate_intrusions", "drift_mean_m"))
+            parts.append(f"{LABELS[method]} success {success:.2f}, intimate {intimate:.1f}, drift {drift:.2f} m")
+        lines.append(f"{scene}: " + "; ".join(parts))
+    held = [c for c in report["claims"] if c["holds"] is not None]
+    lines.append(f"paper's orderings that hold: {sum(c['holds'] for c in held)} of {len(held)} (see report.md)")
+    return "\n".join(lines)
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    from distributed_irl.eval.report import write_report
+    from distributed_irl.runtime.run_dir import json_safe
+
+    out = Path(args.out)
+    report = write_report([Path(run) for run in args.runs], out, command=args.command, video=not args.no_video)
+    report["path"] = str(out / "report.md")
+    _print(json_safe(report), args.json, _report_text)
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -347,6 +373,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--json", action="store_true", help="print the summaries as JSON (no progress bar)")
     evaluate.set_defaults(func=cmd_evaluate)
+
+    report = commands.add_parser("report", help="the paper's figures, a video and report.md from evaluated runs")
+    report.add_argument("--runs", nargs="+", required=True, metavar="RUN_DIR", help="evaluated run directories")
+    report.add_argument("--out", required=True, help="output folder (report.md, PNG figures, episodes.mp4)")
+    report.add_argument("--command", default=None, help="the command that produced the runs, quoted in the report")
+    report.add_argument("--no-video", action="store_true", help="skip the episode video")
+    report.add_argument("--json", action="store_true", help="print the report's numbers as JSON")
+    report.set_defaults(func=cmd_report)
 
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"

@@ -63,7 +63,10 @@ def test_job_submission_trains_on_a_cluster(experiment_cfg: ExperimentConfig, tm
         )
         job = client.submit_job(
             entrypoint=entrypoint,
-            runtime_env={"working_dir": str(REPO), "excludes": [".venv", "data/cache", "runs", "reports", ".git"]},
+            runtime_env={
+                "working_dir": str(REPO),
+                "excludes": [".venv", "data/cache", "runs", "reports", "reproduce", ".git"],
+            },
         )
         deadline = time.time() + 300
         status = client.get_job_status(job)

@@ -1,0 +1,468 @@
+"""`write_report`: the paper's figures (PNG), a video and report.md from evaluated run directories.
+
+Runs are grouped by method (`train.algo`); each run is one seed. Every number in the report is a
+mean over seeds of the per-seed mean over episodes, with a 95% t-interval over seeds; the ground
+truth is deterministic, so it has one value and no interval.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from distributed_irl.config import ExperimentConfig, load_config  # noqa: E402
+from distributed_irl.data.scenes import load_scene  # noqa: E402
+from distributed_irl.envs.dynamics import CrowdCore  # noqa: E402
+from distributed_irl.envs.render import SceneRenderer, write_video  # noqa: E402
+from distributed_irl.eval.evaluate import GROUND_TRUTH, read_table  # noqa: E402
+from distributed_irl.eval.metrics import (  # noqa: E402
+    SCALAR_METRICS,
+    aggregate,
+    drift_band,
+    moving_average,
+    seed_means,
+)
+from distributed_irl.runtime.run_dir import json_safe, load_policy, read_metrics, write_text_atomic  # noqa: E402
+
+METHODS = ("replay_irl", "det_medirl", "sac_handcrafted", GROUND_TRUTH)
+LABELS = {
+    "replay_irl": "ReplayIRL",
+    "det_medirl": "det-MEDIRL",
+    "sac_handcrafted": "SAC (hand-crafted reward)",
+    GROUND_TRUTH: "ground truth",
+}
+COLOURS = {"replay_irl": "#1f77b4", "det_medirl": "#ff7f0e", "sac_handcrafted": "#2ca02c", GROUND_TRUTH: "#555555"}
+IRL_METHODS = ("replay_irl", "det_medirl")
+RMSE_WINDOW = 100
+"""The feature RMSE curve is a moving average over this many logged points."""
+VIDEO_EPISODES = 2
+VIDEO_MAX_STEPS = 250
+"""Each video episode shows at most its first 10 s."""
+
+
+class _Run:
+    def __init__(self, run_dir: Path) -> None:
+        self.dir = run_dir
+        self.cfg: ExperimentConfig = load_config(run_dir / "config.yaml")
+        self.table = read_table(run_dir / "eval" / "episodes.parquet").to_pandas()
+        self.metrics = read_metrics(run_dir)
+        info = run_dir / "run.json"
+        self.commit = json.loads(info.read_text()).get("git_commit", "unknown") if info.exists() else "unknown"
+
+    @property
+    def algo(self) -> str:
+        return self.cfg.train.algo
+
+
+def _rows(run: _Run, method: str, scene: str) -> Any:
+    table = run.table
+    return table[(table["method"] == method) & (table["scene"] == scene)]
+
+
+def _columns(frame: Any) -> dict[str, np.ndarray]:
+    return {key: frame[key].to_numpy(dtype=np.float64) for key in SCALAR_METRICS}
+
+
+def _drift_curve(frame: Any) -> np.ndarray:
+    """Mean drift over the episodes still running at each step (NaN once all have ended)."""
+    drift = np.stack(frame["drift_m"].to_numpy())
+    running = (~np.isnan(drift)).sum(axis=0)
+    return np.where(running > 0, np.nansum(drift, axis=0) / np.maximum(running, 1), np.nan)
+
+
+def summarise(runs: list[_Run]) -> dict[str, Any]:
+    """Per scene and method: aggregated metrics, the mean drift curve with its band, and seed counts."""
+    scenes = list(dict.fromkeys(s for run in runs for s in run.table["scene"].unique()))
+    out: dict[str, Any] = {}
+    for scene in scenes:
+        per_method: dict[str, Any] = {}
+        for method in METHODS:
+            if method == GROUND_TRUTH:
+                frames = [_rows(runs[0], method, scene)]
+            else:
+                frames = [_rows(run, method, scene) for run in runs if run.algo == method]
+            frames = [f for f in frames if len(f)]
+            if not frames:
+                continue
+            curves = np.stack([_drift_curve(f) for f in frames])
+            mean, half = drift_band(curves)
+            per_method[method] = {
+                "metrics": aggregate([seed_means(_columns(f)) for f in frames]),
+                "episodes_per_seed": len(frames[0]),
+                "drift_curve_m": mean.tolist(),
+                "drift_curve_ci95": half.tolist(),
+            }
+        out[str(scene)] = per_method
+    return out
+
+
+# ------------------------------------------------------------------ figures
+
+
+def _bar_groups(ax: Any, summary: dict[str, Any], metric: str, ylabel: str) -> None:
+    scenes = list(summary)
+    methods = [m for m in METHODS if any(m in summary[s] for s in scenes)]
+    width = 0.8 / len(methods)
+    for k, method in enumerate(methods):
+        x = np.arange(len(scenes)) + (k - (len(methods) - 1) / 2) * width
+        stats = [summary[s].get(method, {}).get("metrics", {}).get(metric, {}) for s in scenes]
+        mean = np.array([st.get("mean", np.nan) for st in stats], dtype=np.float64)
+        half = np.array([st.get("ci95", np.nan) for st in stats], dtype=np.float64)
+        ax.bar(
+            x,
+            mean,
+            width,
+            yerr=np.where(np.isnan(half), 0.0, half),
+            capsize=3,
+            color=COLOURS[method],
+            label=LABELS[method],
+        )
+    ax.set_xticks(np.arange(len(scenes)), scenes)
+    ax.set_xlabel("test scene")
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def plot_intrusions(summary: dict[str, Any], path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    _bar_groups(
+        axes[0], summary, "intimate_intrusions", "intimate intrusions per episode\n(pedestrian-steps in [0, 0.5] m)"
+    )
+    _bar_groups(
+        axes[1], summary, "personal_intrusions", "personal intrusions per episode\n(pedestrian-steps in (0.5, 1.2] m)"
+    )
+    axes[0].set_title("Intimate-space intrusions")
+    axes[1].set_title("Personal-space intrusions")
+    axes[1].legend(fontsize=8)
+    fig.suptitle("Intrusions (mean over seeds, 95% CI; ground truth is one deterministic replay)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_success(summary: dict[str, Any], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    _bar_groups(ax, summary, "success", "success rate (goal reached, no collision)")
+    ax.set_ylim(0, 1.05)
+    ax.set_title("Goal-reaching success (mean over seeds, 95% CI)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
+    scenes = list(summary)
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
+    for ax, scene in zip(axes[0], scenes, strict=True):
+        for method in METHODS:
+            if method not in summary[scene]:
+                continue
+            mean = np.array(summary[scene][method]["drift_curve_m"], dtype=np.float64)
+            half = np.array(summary[scene][method]["drift_curve_ci95"], dtype=np.float64)
+            t = dt * np.arange(1, len(mean) + 1)
+            ax.plot(t, mean, color=COLOURS[method], label=LABELS[method])
+            if not np.all(np.isnan(half)):
+                ax.fill_between(t, mean - half, mean + half, color=COLOURS[method], alpha=0.2)
+        ax.set_title(f"Drift from the ground truth, {scene}")
+        ax.set_xlabel("time since the episode start (s)")
+        ax.set_ylabel("distance to the true position (m)")
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _aligned(runs: list[_Run], x_key: str, y_key: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(x, y) rows of the logged metrics where both exist, truncated to the shortest run: (seeds, T) each."""
+    series = []
+    for run in runs:
+        rows = [(m[x_key], m[y_key]) for m in run.metrics if m.get(x_key) is not None and m.get(y_key) is not None]
+        if rows:
+            series.append(np.array(rows, dtype=np.float64))
+    if not series:
+        return None
+    length = min(len(s) for s in series)
+    stacked = np.stack([s[:length] for s in series])
+    return stacked[:, :, 0], stacked[:, :, 1]
+
+
+def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
+    """Feature RMSE against env interactions per IRL method; returns the final smoothed RMSE per method."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    finals: dict[str, Any] = {}
+    for method in IRL_METHODS:
+        curves = _aligned([r for r in runs if r.algo == method], "env_steps", "feature_rmse")
+        if curves is None:
+            continue
+        x, y = curves
+        smooth = np.stack([moving_average(row, RMSE_WINDOW) for row in y])
+        mean, half = drift_band(smooth)
+        steps = x.mean(axis=0)
+        ax.plot(steps, mean, color=COLOURS[method], label=LABELS[method])
+        if not np.all(np.isnan(half)):
+            ax.fill_between(steps, mean - half, mean + half, color=COLOURS[method], alpha=0.2)
+        finals[method] = {"env_steps": float(steps[-1]), "feature_rmse": float(mean[-1])}
+    ax.set_xscale("log")
+    ax.set_xlabel("environment interactions (steps, log scale)")
+    ax.set_ylabel(f"feature-matching RMSE\n({RMSE_WINDOW}-point moving average)")
+    ax.set_title("Feature matching during training (mean over seeds, 95% CI)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return finals
+
+
+def plot_interactions(runs: list[_Run], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method in IRL_METHODS:
+        curves = _aligned([r for r in runs if r.algo == method], "reward_updates", "env_steps")
+        if curves is None:
+            continue
+        x, y = curves
+        keep = x[0] > 0
+        ax.plot(x[0][keep], y.mean(axis=0)[keep], marker=".", color=COLOURS[method], label=LABELS[method])
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("IRL iterations (reward updates, log scale)")
+    ax.set_ylabel("environment interactions (steps, log scale)")
+    ax.set_title("Environment interactions per IRL iteration")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
+    """Side-by-side panels (ground truth, then the first seed of each method) of a few evaluated episodes."""
+    first: dict[str, _Run] = {}
+    for run in runs:
+        first.setdefault(run.algo, run)
+    methods = [m for m in METHODS if m in first]
+    cfg = runs[0].cfg
+    scene_data = load_scene(scene, cfg.data)
+    gt = _rows(runs[0], GROUND_TRUTH, scene).sort_values(["success", "episode_steps"], ascending=False)
+    pedestrians = [int(p) for p in gt["pedestrian"][:VIDEO_EPISODES]]  # long episodes the ground truth completes
+    panels: list[tuple[CrowdCore, Any]] = []
+    for method in [GROUND_TRUTH, *methods]:
+        run = runs[0] if method == GROUND_TRUTH else first[method]
+        env_cfg = run.cfg.env.__class__(**{**run.cfg.env.__dict__, "scene": scene})
+        core = CrowdCore(scene_data, env_cfg, run.cfg.features)
+        policy = None if method == GROUND_TRUTH else load_policy(run.dir)[1]
+        panels.append((core, policy))
+    renderer = SceneRenderer(scene_data)
+    frames = []
+    for pedestrian in pedestrians:
+        tracks = []
+        for core, policy in panels:
+            state, obs = core.reset(np.array([pedestrian]))
+            shots = []
+            renderer.reset_trail()
+            for _ in range(VIDEO_MAX_STEPS):
+                shots.append(renderer.draw(core, state))
+                if policy is None:
+                    action = core.ground_truth_action(state)
+                else:
+                    with torch.no_grad():
+                        action = policy.deterministic(torch.as_tensor(obs.features)).numpy()
+                state, obs = core.step(state, action)
+                if obs.terminated[0] or obs.truncated[0]:
+                    break
+            shots.append(renderer.draw(core, state))
+            tracks.append(shots)
+        length = max(len(t) for t in tracks)
+        for step in range(0, length, 2):  # every other frame: half the file, same motion
+            row = []
+            for label, shots in zip([GROUND_TRUTH, *methods], tracks, strict=True):
+                frame = shots[min(step, len(shots) - 1)]
+                frame = cv2.resize(frame, (frame.shape[1] // 2, frame.shape[0] // 2), interpolation=cv2.INTER_AREA)
+                _caption(frame, LABELS[label])
+                row.append(frame)
+            frames.append(np.concatenate(row, axis=1))
+    write_video(frames, path, fps=scene_data.fps / 2)
+    return pedestrians
+
+
+def _caption(frame: np.ndarray, text: str) -> None:
+    cv2.putText(frame, text, (6, frame.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (10, 10, 10), 1, cv2.LINE_AA)
+
+
+# ------------------------------------------------------------------ report.md
+
+
+def _cell(stat: dict[str, Any], fmt: str) -> str:
+    mean, half = stat.get("mean"), stat.get("ci95")
+    if mean is None or not np.isfinite(mean):
+        return "n/a"
+    text = fmt.format(mean)
+    return text if half is None or not np.isfinite(half) else f"{text} ± {fmt.format(half)}"
+
+
+TABLE_COLUMNS = (
+    ("success", "success", "{:.3f}"),
+    ("intimate_intrusions", "intimate", "{:.1f}"),
+    ("personal_intrusions", "personal", "{:.1f}"),
+    ("drift_mean_m", "drift 0-10 s (m)", "{:.2f}"),
+    ("time_to_goal_s", "time to goal (s)", "{:.1f}"),
+    ("path_length_m", "path (m)", "{:.1f}"),
+    ("min_distance_m", "min distance (m)", "{:.2f}"),
+    ("num_collisions", "collision steps", "{:.2f}"),
+)
+
+
+def _claims(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's orderings, checked on the means of each scene."""
+
+    def mean(scene: str, method: str, metric: str) -> float:
+        value = summary[scene].get(method, {}).get("metrics", {}).get(metric, {}).get("mean")
+        return float("nan") if value is None else float(value)
+
+    claims = []
+    orderings = (
+        ("success", ("replay_irl", "det_medirl", "sac_handcrafted"), ">"),
+        ("intimate_intrusions", ("replay_irl", "det_medirl", GROUND_TRUTH, "sac_handcrafted"), "<"),
+        ("personal_intrusions", ("replay_irl", "det_medirl", GROUND_TRUTH, "sac_handcrafted"), "<"),
+        ("drift_mean_m", ("replay_irl", "det_medirl", "sac_handcrafted"), "<"),
+    )
+    for scene in summary:
+        for metric, order, sign in orderings:
+            values = [mean(scene, m, metric) for m in order]
+            if any(np.isnan(values)):
+                holds: bool | None = None
+            else:
+                pairs = zip(values[:-1], values[1:])
+                holds = all(a > b for a, b in pairs) if sign == ">" else all(a < b for a, b in pairs)
+            claims.append(
+                {
+                    "scene": scene,
+                    "metric": metric,
+                    "claim": f" {sign} ".join(LABELS[m] for m in order),
+                    "values": dict(zip(order, values, strict=True)),
+                    "holds": holds,
+                }
+            )
+    return claims
+
+
+def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
+    lines = [
+        "# ReplayIRL vs det-MEDIRL vs SAC: evaluation report",
+        "",
+        f"Written {report['written']} on {report['machine']}.",
+        "",
+    ]
+    if report.get("command"):
+        lines += [f"Command: `{report['command']}`", ""]
+    lines += [f"Commits of the runs: {', '.join(f'`{c}`' for c in report['commits'])}", ""]
+    lines += ["| method | seeds | runs | env steps per run | training wall time per run (s) |", "|---|---|---|---|---|"]
+    for method, info in report["methods"].items():
+        lines.append(
+            f"| {LABELS[method]} | {info['seeds']} | {', '.join(info['runs'])} | "
+            f"{info['env_steps']:.3g} | {info['wall_time_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "Every pedestrian of each test scene is replaced by the agent in turn. Numbers are the mean over "
+        "seeds of each seed's mean over episodes, ± the half-width of the 95% t-interval over seeds. "
+        "Intrusions are pedestrian-steps inside the zone per episode; time to goal averages the episodes "
+        "that reached it.",
+        "",
+    ]
+    for scene, methods in report["summary"].items():
+        lines += [f"## {scene}", ""]
+        lines.append("| method | episodes | " + " | ".join(name for _, name, _ in TABLE_COLUMNS) + " |")
+        lines.append("|---" * (len(TABLE_COLUMNS) + 2) + "|")
+        for method, info in methods.items():
+            cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in TABLE_COLUMNS]
+            lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
+    for claim in report["claims"]:
+        values = ", ".join(f"{v:.3g}" for v in claim["values"].values())
+        verdict = {True: "yes", False: "no", None: "n/a"}[claim["holds"]]
+        lines.append(f"| {claim['scene']} | {claim['metric']}: {claim['claim']} | {values} | {verdict} |")
+    if report["feature_rmse"]:
+        lines += ["", "Final smoothed feature RMSE:"]
+        for method, final in report["feature_rmse"].items():
+            lines.append(f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:.3g} env steps")
+    lines += ["", "## Figures", ""]
+    for title, name in figures.items():
+        lines += [f"### {title}", "", f"![{title}]({name})", ""]
+    if report.get("video"):
+        video = report["video"]
+        lines += [
+            "## Episodes",
+            "",
+            f"[{video['file']}]({video['file']}): {video['scene']} pedestrians {video['pedestrians']}, "
+            "ground truth first, then each method's first seed (white circle: the true position).",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None, video: bool = True) -> dict[str, Any]:
+    """Figures, video, report.md and report.json in `out_dir` from evaluated runs; returns the report dict."""
+    if not run_dirs:
+        raise ValueError("report: no runs given")
+    runs = [_Run(Path(d)) for d in run_dirs]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarise(runs)
+    dt = 1.0 / runs[0].cfg.data.fps
+    figures = {
+        "Intimate and personal intrusions": "intrusions.png",
+        "Goal-reaching success": "success.png",
+        "Drift from the ground truth over the first 10 s": "drift.png",
+        "Feature-matching RMSE against environment interactions": "feature_rmse.png",
+        "Environment interactions against IRL iterations": "interactions.png",
+    }
+    plot_intrusions(summary, out_dir / figures["Intimate and personal intrusions"])
+    plot_success(summary, out_dir / figures["Goal-reaching success"])
+    plot_drift(summary, dt, out_dir / figures["Drift from the ground truth over the first 10 s"])
+    finals = plot_feature_rmse(runs, out_dir / figures["Feature-matching RMSE against environment interactions"])
+    plot_interactions(runs, out_dir / figures["Environment interactions against IRL iterations"])
+    methods: dict[str, Any] = {}
+    for method in METHODS[:-1]:
+        group = [r for r in runs if r.algo == method]
+        if group:
+            last = [r.metrics[-1] if r.metrics else {} for r in group]
+            methods[method] = {
+                "seeds": sorted(r.cfg.seed for r in group),
+                "runs": [r.dir.name for r in group],
+                "env_steps": float(np.mean([m.get("env_steps", 0) for m in last])),
+                "wall_time_s": float(np.mean([m.get("wall_time_s", 0.0) for m in last])),
+            }
+    report: dict[str, Any] = {
+        "written": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "machine": f"{platform.node()} ({platform.system()} {platform.machine()}, "
+        f"{__import__('os').cpu_count()} CPUs, Python {platform.python_version()})",
+        "command": command,
+        "commits": sorted({r.commit for r in runs}),
+        "methods": methods,
+        "summary": summary,
+        "claims": _claims(summary),
+        "feature_rmse": finals,
+        "figures": list(figures.values()),
+        "video": None,
+    }
+    if video:
+        scene = next(iter(summary))
+        pedestrians = write_episode_video(runs, scene, out_dir / "episodes.mp4")
+        report["video"] = {"file": "episodes.mp4", "scene": scene, "pedestrians": pedestrians}
+    write_text_atomic(out_dir / "report.json", json.dumps(json_safe(report), indent=2) + "\n")
+    write_text_atomic(out_dir / "report.md", _markdown(report, figures) + "\n")
+    return report

@@ -1,0 +1,123 @@
+"""`evaluate` on Ray actors over every pedestrian of a scene, `report` from its tables, and the reproduction script."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from distributed_irl.cli import main
+from distributed_irl.eval.evaluate import GROUND_TRUTH
+from distributed_irl.eval.report import write_report
+from distributed_irl.runtime.evaluation import evaluate_runs
+from distributed_irl.runtime.serial import train_serial
+
+REPO = Path(__file__).resolve().parents[2]
+SCENE = "students003"
+
+
+@pytest.fixture
+def trained_runs(tiny_cfg: Any) -> list[Path]:
+    """Two seeds of ReplayIRL and one of SAC, each trained for a few hundred iterations."""
+    runs = []
+    for algo, seed in (("replay_irl", 0), ("replay_irl", 1), ("sac_handcrafted", 0)):
+        cfg = tiny_cfg(
+            "train.iterations=250",
+            "train.log_every=50",
+            f"train.algo={algo}",
+            f"seed={seed}",
+            f"train.name={algo}-s{seed}",
+        )
+        run_dir, _ = train_serial(cfg, progress=False)
+        runs.append(run_dir)
+    return runs
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
+    ray_local: Any, trained_runs: list[Path], tmp_path: Path
+) -> None:
+    summaries = evaluate_runs(trained_runs, [SCENE], num_workers=2, progress=False)
+    assert [s["algo"] for s in summaries] == ["replay_irl", "replay_irl", "sac_handcrafted"]
+    ground_truth = None
+    for run_dir, summary in zip(trained_runs, summaries, strict=True):
+        table = pq.read_table(run_dir / "eval" / "episodes.parquet").to_pandas()
+        num = summary["scenes"][SCENE][GROUND_TRUTH]["episodes"]
+        assert num > 300  # students003 keeps 358 pedestrians
+        for method in (summary["algo"], GROUND_TRUTH):
+            rows = table[table["method"] == method]
+            assert sorted(rows["pedestrian"]) == list(range(num))  # each pedestrian exactly once
+        gt = table[table["method"] == GROUND_TRUTH].sort_values("pedestrian")
+        # The ground truth is the same replay for every run, and it follows the true path.
+        if ground_truth is None:
+            ground_truth = gt
+        np.testing.assert_array_equal(gt["intimate_intrusions"], ground_truth["intimate_intrusions"])
+        assert gt["drift_mean_m"].median() < 0.05
+        assert json.loads((run_dir / "eval" / "summary.json").read_text())["scenes"][SCENE]
+
+    out = tmp_path / "report"
+    report = write_report(trained_runs, out, command="pytest")
+    markdown = (out / "report.md").read_text()
+    for figure in (*report["figures"], "episodes.mp4"):
+        assert (out / figure).stat().st_size > 1000
+        assert f"]({figure})" in markdown
+    assert report["summary"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 2
+    assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", GROUND_TRUTH}
+    assert "| students003 | success:" in markdown
+
+
+def test_evaluate_and_report_refuse_unfit_runs(
+    tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["evaluate", "--run", str(empty)]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    run_dir, _ = train_serial(tiny_cfg("train.iterations=120", "train.name=unevaluated"), progress=False)
+    assert main(["evaluate", "--run", str(run_dir), "--scenes", "nowhere"]) == 2
+    assert "unknown scene 'nowhere'" in capsys.readouterr().err
+    assert main(["report", "--runs", str(run_dir), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "no evaluation table" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r" / "report.md").exists()
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
+    out = tmp_path / "smoke"
+    env = {**os.environ, "DISTRIBUTED_IRL": str(REPO / ".venv" / "bin" / "distributed-irl")}
+    result = subprocess.run(
+        [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    report = json.loads((out / "report" / "report.json").read_text())
+    assert {m: info["seeds"] for m, info in report["methods"].items()} == {
+        "replay_irl": [0, 1],
+        "det_medirl": [0, 1],
+        "sac_handcrafted": [0, 1],
+    }
+    assert set(report["summary"]) == {"students003", "zara"}
+    assert re.search(r"trained 6 runs in \d+ s", result.stdout)
+    # Running it again continues: every run is already at its budget.
+    again = subprocess.run(
+        [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+    )
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000600"

@@ -1,0 +1,131 @@
+"""Evaluation metrics on hand-built scenes whose answers are known, and the seed statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from distributed_irl.config import EnvConfig, FeaturesConfig
+from distributed_irl.data.scenes import Scene
+from distributed_irl.envs.dynamics import CrowdCore
+from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.eval.metrics import aggregate, drift_band, episode_metrics, moving_average, t_interval
+
+FPS = 25.0
+
+
+def make_scene(tracks: list[tuple[int, np.ndarray]]) -> Scene:
+    """A scene from (start frame, (T, 2) positions) tracks, with velocities by central differences."""
+    lengths = [len(xy) for _, xy in tracks]
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    positions = np.concatenate([xy for _, xy in tracks])
+    velocities = np.concatenate([np.gradient(xy, axis=0) * FPS for _, xy in tracks])
+    frames = np.concatenate([start + np.arange(len(xy)) for start, xy in tracks])
+    num_frames = int(frames.max()) + 1
+    order = np.argsort(frames, kind="stable")
+    return Scene(
+        name="hand-built",
+        fps=FPS,
+        num_frames=num_frames,
+        pedestrian_ids=np.arange(1, len(tracks) + 1),
+        sources=("hand",) * len(tracks),
+        track_offsets=offsets,
+        start_frames=np.array([start for start, _ in tracks], dtype=np.int64),
+        positions=positions,
+        velocities=velocities,
+        frame_offsets=np.concatenate([[0], np.cumsum(np.bincount(frames, minlength=num_frames))]).astype(np.int64),
+        frame_order=order,
+        sample_pedestrian=np.repeat(np.arange(len(tracks)), lengths),
+        data_end_frames=np.full(len(tracks), num_frames - 1, dtype=np.int64),
+        homography=np.eye(3),
+        image_path="",
+        stats={},
+    )
+
+
+def walker(num_frames: int = 101) -> np.ndarray:
+    """1 m/s along +x from (-2, 0) to (2, 0)."""
+    x = np.linspace(-2.0, 2.0, num_frames)
+    return np.stack([x, np.zeros_like(x)], axis=1)
+
+
+def ground_truth_metrics(scene: Scene) -> dict[str, np.ndarray]:
+    core = CrowdCore(scene, EnvConfig(), FeaturesConfig())
+    rollouts = run_episodes(core, np.array([0]), lambda obs, state: core.ground_truth_action(state))
+    return episode_metrics(rollouts, core.start_pos[[0]], core.dt)
+
+
+def test_passing_one_pedestrian_at_0_4_m_for_5_steps_counts_5_intimate_intrusions() -> None:
+    path = walker()
+    beside = path[20:25] + np.array([0.0, 0.4])  # keeps 0.4 m to the side of the walker for frames 20-24
+    m = ground_truth_metrics(make_scene([(0, path), (20, beside)]))
+    assert m["intimate_intrusions"][0] == 5
+    assert m["personal_intrusions"][0] == 0
+    assert m["min_distance_m"][0] == pytest.approx(0.4, abs=1e-6)
+    assert m["num_collisions"][0] == 0 and m["success"][0]
+
+
+def test_personal_zone_is_half_open_above_the_intimate_zone() -> None:
+    path = walker()
+    at_one_metre = path[30:33] + np.array([0.0, 1.0])
+    m = ground_truth_metrics(make_scene([(0, path), (30, at_one_metre)]))
+    assert (m["intimate_intrusions"][0], m["personal_intrusions"][0]) == (0, 3)
+
+
+def test_ground_truth_has_zero_drift_and_the_path_and_time_of_the_track() -> None:
+    m = ground_truth_metrics(make_scene([(0, walker())]))
+    assert np.nanmax(m["drift_m"][0]) < 1e-9
+    assert m["drift_mean_m"][0] < 1e-9
+    assert m["reached_goal"][0] and m["success"][0]
+    # The goal radius (0.1 m) is reached 0.1 m before the end: 97.5 of the 100 steps of 0.04 m.
+    assert m["path_length_m"][0] == pytest.approx(3.92, abs=1e-9)
+    assert m["time_to_goal_s"][0] == pytest.approx(98 / FPS)
+    assert np.isnan(m["min_distance_m"][0])  # nobody else in the scene
+    # drift is recorded for the first 10 s only, NaN after the episode ended
+    assert m["drift_m"].shape == (1, 250)
+    assert np.isnan(m["drift_m"][0, 98:]).all() and not np.isnan(m["drift_m"][0, :98]).any()
+
+
+def test_one_collision_means_no_success_even_at_the_goal() -> None:
+    path = walker()
+    # 0.1 m beside the walker at frame 50 (a collision: < 0.2 m), 3 m away at frame 51.
+    in_the_way = np.array([[0.0, 0.1], [0.0, 3.0]])
+    m = ground_truth_metrics(make_scene([(0, path), (50, in_the_way)]))
+    assert m["reached_goal"][0]
+    assert m["num_collisions"][0] == 1
+    assert not m["success"][0]
+
+
+def test_policy_drift_grows_with_the_gap_to_the_true_path() -> None:
+    scene = make_scene([(0, walker())])
+    core = CrowdCore(scene, EnvConfig(), FeaturesConfig())
+    standing = run_episodes(core, np.array([0]), lambda obs, state: np.array([[-1.0, 0.0]]))  # speed 0
+    m = episode_metrics(standing, core.start_pos[[0]], core.dt)
+    # The walker moves 0.04 m per frame; an agent that stands still is 0.04 k m behind after k steps.
+    np.testing.assert_allclose(m["drift_m"][0, :100], 0.04 * np.arange(1, 101), atol=1e-9)
+    assert m["path_length_m"][0] == 0.0
+    assert not m["reached_goal"][0] and np.isnan(m["time_to_goal_s"][0])
+
+
+def test_t_interval_of_identical_seeds_has_zero_width() -> None:
+    assert t_interval(np.array([0.3, 0.3, 0.3])) == (pytest.approx(0.3), 0.0)
+
+
+def test_t_interval_matches_the_student_t_formula() -> None:
+    mean, half = t_interval(np.array([1.0, 2.0, 3.0]))
+    assert mean == 2.0
+    assert half == pytest.approx(4.302652729911275 * 1.0 / np.sqrt(3))  # t_{0.975, 2} * s / sqrt(n)
+    assert np.isnan(t_interval(np.array([1.0]))[1])
+
+
+def test_aggregate_and_drift_band_summarise_over_seeds() -> None:
+    stats = aggregate([{"success": 0.5}, {"success": 0.7}])
+    assert stats["success"]["mean"] == pytest.approx(0.6)
+    assert stats["success"]["num_seeds"] == 2
+    mean, half = drift_band(np.array([[0.0, 1.0], [0.0, 3.0]]))
+    np.testing.assert_allclose(mean, [0.0, 2.0])
+    assert half[0] == 0.0 and half[1] > 0
+
+
+def test_moving_average_is_trailing_and_skips_nans() -> None:
+    np.testing.assert_allclose(moving_average(np.array([1.0, 3.0, np.nan, 5.0]), 2), [1.0, 2.0, 3.0, 5.0])
