@@ -12,7 +12,7 @@ spec:
   ttlSecondsAfterFinished: 600
   runtimeEnvYAML: |
     working_dir: /app
-    excludes: [".venv", "data/cache", "runs", "reports", ".git"]
+    excludes: [".venv", "data/cache", "runs", "reports", "reproduce", "sweeps", ".git"]
   rayClusterSpec:
     rayVersion: "2.61.0"
     headGroupSpec:

@@ -319,6 +319,35 @@ def cmd_report(args: argparse.Namespace) -> None:
     _print(json_safe(report), args.json, _report_text)
 
 
+# --------------------------------------------------------------------------- sweep
+
+
+def cmd_sweep(args: argparse.Namespace) -> None:
+    from distributed_irl.runtime.sweep import run_sweep
+    from distributed_irl.sweep_config import load_sweep_config
+
+    sweep = load_sweep_config(args.config)  # every error surfaces here, before any trial starts
+    summary = run_sweep(sweep, mode=args.mode, resume=args.resume, progress=not args.json)
+
+    def text(s: dict[str, Any]) -> str:
+        lines = [
+            f"sweep {s['sweep_dir']}: {s['num_trials']} trials, {s['stopped_early']} stopped early, "
+            f"{s['errors']} failed; table {s['results'][0]}"
+        ]
+        if s["interrupted"]:
+            lines.append("interrupted: continue it with the same command and --resume")
+        if s["best"] is not None:
+            best = s["best"]
+            params = ", ".join(f"{k}={v}" for k, v in best["params"].items())
+            lines.append(f"best {s['metric']} ({s['mode']}) {best[s['metric']]:.4g}: {params}")
+            lines.append(
+                f"best config {best['config']} (train it with: distributed-irl train --config {best['config']})"
+            )
+        return "\n".join(lines)
+
+    _print(summary, args.json, text)
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -381,6 +410,18 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--no-video", action="store_true", help="skip the episode video")
     report.add_argument("--json", action="store_true", help="print the report's numbers as JSON")
     report.set_defaults(func=cmd_report)
+
+    sweep = commands.add_parser("sweep", help="hyperparameter search on Ray Tune over the training function")
+    sweep.add_argument("--config", required=True, help="sweep file (see configs/sweeps/)")
+    sweep.add_argument(
+        "--mode",
+        choices=["local", "cluster"],
+        default="local",
+        help="local: start a Ray on this machine (default); cluster: join a running Ray (what `ray job submit` runs)",
+    )
+    sweep.add_argument("--resume", action="store_true", help="continue the interrupted sweep of this file")
+    sweep.add_argument("--json", action="store_true", help="print the summary as JSON (no trial table)")
+    sweep.set_defaults(func=cmd_sweep)
 
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"

@@ -20,6 +20,7 @@ import json
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -161,9 +162,9 @@ def connect(cfg: ExperimentConfig, mode: str) -> bool:
     """Start (local) or join (cluster) Ray; returns True if this call started it. Reuses an initialised Ray."""
     if ray.is_initialized():
         return False
-    env = {
-        "env_vars": {"OMP_NUM_THREADS": str(cfg.train.torch_threads), "MKL_NUM_THREADS": str(cfg.train.torch_threads)}
-    }
+    threads = str(cfg.train.torch_threads)
+    # Tune trials keep the working directory, so the configs' relative data paths resolve.
+    env = {"env_vars": {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "RAY_CHDIR_TO_TRIAL_DIR": "0"}}
     if mode == "local":
         # A fresh instance on this machine only: no dashboard, the node advertised on loopback.
         ray.init(
@@ -524,9 +525,16 @@ class RayTrainer:
 
 
 def train_ray(
-    cfg: ExperimentConfig, mode: str = "local", resume: Path | None = None, progress: bool = True
+    cfg: ExperimentConfig,
+    mode: str = "local",
+    resume: Path | None = None,
+    progress: bool = True,
+    on_log: Callable[[dict[str, Any], Weights], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
-    """Train with every actor in its own process (`mode` local or cluster); `resume` continues a run."""
+    """Train with every actor in its own process (`mode` local or cluster); `resume` continues a run.
+
+    `on_log`, if given, gets every metrics line with the latest published policy weights.
+    """
     if resume is not None:
         cfg = load_run_config(resume)
         run_dir = Path(resume)
@@ -540,7 +548,11 @@ def train_ray(
             state, replay_path = load_checkpoint(checkpoint)
             trainer.load_state_dict(state, replay_path)
             trainer.event("resumed", checkpoint=checkpoint.name, pid=os.getpid())
-        logger = MetricsLogger(run_dir, resume_iteration=trainer.iteration if resume is not None else None)
+        logger = MetricsLogger(
+            run_dir,
+            resume_iteration=trainer.iteration if resume is not None else None,
+            on_log=None if on_log is None else lambda line: on_log(line, ray.get(trainer.policy_ref)),
+        )
         try:
             last = trainer.run(logger)
         finally:

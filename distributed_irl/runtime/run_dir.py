@@ -86,9 +86,16 @@ def load_run_config(run_dir: str | Path) -> ExperimentConfig:
 class MetricsLogger:
     """Appends metric dicts to metrics.jsonl and to TensorBoard, keyed by iteration."""
 
-    def __init__(self, run_dir: Path, resume_iteration: int | None = None) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        resume_iteration: int | None = None,
+        on_log: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        """`on_log`, if given, sees every metrics line after it is written (a sweep reports it to Tune)."""
         from torch.utils.tensorboard import SummaryWriter
 
+        self.on_log = on_log
         self.path = run_dir / "metrics.jsonl"
         if resume_iteration is not None and self.path.exists():
             # Drop lines logged after the checkpoint: the resumed run logs them again.
@@ -107,6 +114,8 @@ class MetricsLogger:
         for key, value in metrics.items():
             if key != "iteration" and isinstance(value, (int, float)) and math.isfinite(value):
                 self.writer.add_scalar(key, value, step)
+        if self.on_log is not None:
+            self.on_log(metrics)
 
     def close(self) -> None:
         self.writer.close()

@@ -11,6 +11,7 @@ env step counted. No ray.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -33,6 +34,7 @@ from distributed_irl.runtime.run_dir import (
     load_run_config,
     save_checkpoint,
 )
+from distributed_irl.types import Weights
 
 RATE_NAMES = ("iterations_per_s", "env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s")
 """Per-component rates in every metrics line, serial and Ray alike."""
@@ -247,10 +249,14 @@ class SerialTrainer:
 
 
 def train_serial(
-    cfg: ExperimentConfig, resume: Path | None = None, progress: bool = True
+    cfg: ExperimentConfig,
+    resume: Path | None = None,
+    progress: bool = True,
+    on_log: Callable[[dict[str, Any], Weights], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Train in one process; with `resume`, continue that run directory to its budget.
 
+    `on_log`, if given, gets every metrics line with the policy weights of that moment.
     Returns the run directory and the last metrics line.
     """
     if resume is not None:
@@ -263,7 +269,11 @@ def train_serial(
     if checkpoint is not None:
         state, replay_path = load_checkpoint(checkpoint)
         trainer.load_state_dict(state, replay_path)
-    logger = MetricsLogger(run_dir, resume_iteration=trainer.iteration if resume is not None else None)
+    logger = MetricsLogger(
+        run_dir,
+        resume_iteration=trainer.iteration if resume is not None else None,
+        on_log=None if on_log is None else lambda line: on_log(line, trainer.sac.weights()),
+    )
     try:
         last = trainer.run(logger)
     finally:

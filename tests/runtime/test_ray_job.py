@@ -65,7 +65,7 @@ def test_job_submission_trains_on_a_cluster(experiment_cfg: ExperimentConfig, tm
             entrypoint=entrypoint,
             runtime_env={
                 "working_dir": str(REPO),
-                "excludes": [".venv", "data/cache", "runs", "reports", "reproduce", ".git"],
+                "excludes": [".venv", "data/cache", "runs", "reports", "reproduce", "sweeps", ".git"],
             },
         )
         deadline = time.time() + 300

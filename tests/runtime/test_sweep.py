@@ -1,0 +1,165 @@
+"""Sweeps on Ray Tune: validation before any trial, a tiny ASHA sweep, and resume after an interruption."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from distributed_irl.cli import main
+from distributed_irl.config import load_config
+from distributed_irl.runtime.run_dir import latest_checkpoint
+from distributed_irl.sweep_config import load_sweep_config
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = {
+    "sac.hidden_sizes": [32, 32],
+    "sac.batch_size": 32,
+    "irl.hidden_sizes": [16, 16],
+    "irl.num_expert_episodes": 2,
+    "irl.num_agent_episodes": 2,
+    "env.max_steps": 60,
+    "train.warmup_steps": 100,
+    "train.iterations": 300,
+    "train.log_every": 50,
+    "train.checkpoint_every": 100,
+}
+
+
+def write_sweep(tmp_path: Path, cache_dir: str, **settings: Any) -> Path:
+    sweep = {
+        "base": str(REPO / "configs" / "quickstart.yaml"),
+        "name": "tiny",
+        "overrides": {**TINY, "data.cache_dir": cache_dir, "data.ucy_dir": str(REPO / "data" / "ucy")},
+        "space": {"train.reward_every": {"grid": [1, 2, 3, 40]}},
+        "metric": "env_steps_per_reward_update",
+        "mode": "min",
+        "num_samples": 1,
+        "max_concurrent": 2,
+        "scheduler": {"type": "asha", "grace_period": 1, "reduction_factor": 2},
+        "storage": str(tmp_path / "sweeps"),
+        **settings,
+    }
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(sweep))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("space", "message"),
+    [
+        ({"irl.nope": {"choice": [1, 2]}}, "space.irl.nope: unknown key"),
+        ({"irl.lr": {"choice": []}}, "space.irl.lr: choice is empty"),
+        ({"irl.lr": {"uniform": [0.1, 0.01]}}, "space.irl.lr: low 0.1 > high 0.01"),
+        ({"irl.lr": {"loguniform": [0.0, 0.01]}}, "space.irl.lr: loguniform needs low > 0"),
+        ({"irl.lr": {"normal": [0.0, 1.0]}}, "space.irl.lr: unknown distribution 'normal'"),
+        ({"sac.batch_size": {"grid": [256, 1.5]}}, "space.sac.batch_size: expected an integer, got 1.5"),
+    ],
+)
+def test_invalid_space_fails_before_any_trial_naming_the_key(
+    tmp_path: Path, data_cfg: Any, capsys: pytest.CaptureFixture[str], space: dict[str, Any], message: str
+) -> None:
+    path = write_sweep(tmp_path, data_cfg.cache_dir, space=space)
+    assert main(["sweep", "--config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and str(path) in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "sweeps").exists()  # nothing started
+
+
+def test_invalid_metric_scheduler_and_validation_scene_are_named(tmp_path: Path, data_cfg: Any) -> None:
+    cases = [
+        ({"metric": "nonsense"}, "metric: unknown metric 'nonsense'"),
+        ({"mode": "up"}, "mode: must be min or max"),
+        ({"scheduler": {"type": "pbt"}}, "scheduler.type: must be one of fifo, asha"),
+        ({"metric": "validation_success"}, "metric: validation_success needs a validation scene"),
+        ({"validation": {"scene": "mars"}}, "validation.scene: unknown scene 'mars'"),
+        ({"num_samples": 0}, "num_samples: must be an integer >= 1"),
+        ({"colour": "red"}, "colour: unknown key"),
+    ]
+    for settings, message in cases:
+        with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            load_sweep_config(write_sweep(tmp_path, data_cfg.cache_dir, **settings))
+
+
+def test_sweep_file_examples_are_valid() -> None:
+    for path in sorted((REPO / "configs" / "sweeps").glob("*.yaml")):
+        sweep = load_sweep_config(path)
+        assert sweep.space and sweep.metric
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_tiny_asha_sweep_writes_the_table_best_config_and_stops_the_weak_trial(
+    tmp_path: Path, data_cfg: Any, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_sweep(tmp_path, data_cfg.cache_dir)
+    assert main(["sweep", "--config", str(path), "--json"]) == 0
+    root = tmp_path / "sweeps" / "tiny"
+    table = pq.read_table(root / "results.parquet").to_pandas()
+    assert len(table) == 4
+    assert sorted(table["param.train.reward_every"]) == [1, 2, 3, 40]
+    assert (root / "results.csv").read_text().count("\n") == 5  # header + 4 rows
+    # One reward update per 40 env steps is clearly worse than every 1-3: ASHA stops it at its first rung.
+    weak = table[table["param.train.reward_every"] == 40].iloc[0]
+    assert weak["stopped_early"]
+    assert weak["reports"] < table["reports"].max()
+    assert table["stopped_early"].sum() >= 1
+    # The best finished trial is i_IRL = 1; its config trains as it is.
+    best = load_config(root / "best_config.yaml")
+    assert best.train.reward_every == 1
+    assert best.train.name is None and best.train.runs_dir == "runs"
+    assert (root / "metric_vs_params.png").stat().st_size > 1000
+    for run_dir in table["run_dir"]:
+        assert (Path(run_dir) / "config.yaml").exists()  # ordinary run directories
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: Any) -> None:
+    path = write_sweep(
+        tmp_path,
+        data_cfg.cache_dir,
+        space={"train.reward_every": {"grid": [1, 2, 3]}},
+        scheduler={"type": "fifo"},
+        max_concurrent=1,
+    )
+    root = tmp_path / "sweeps" / "tiny"
+    command = [sys.executable, "-m", "distributed_irl.cli", "sweep", "--config", str(path), "--json"]
+    driver = subprocess.Popen(
+        command, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+
+    def finished() -> list[Path]:
+        done = []
+        for run_dir in sorted((root / "runs").glob("trial-*")):
+            checkpoint = latest_checkpoint(run_dir)
+            if checkpoint is not None and checkpoint.name == "iter-000000300":
+                done.append(run_dir)
+        return done
+
+    deadline = time.monotonic() + 600
+    while len(finished()) < 1 and time.monotonic() < deadline:
+        assert driver.poll() is None, "the sweep ended before it could be interrupted"
+        time.sleep(0.5)
+    time.sleep(3.0)  # let Tune record the finished trial
+    os.killpg(driver.pid, signal.SIGINT)  # Ctrl-C: Tune saves its state and stops
+    driver.wait(timeout=120)
+    done_before = {d.name: (d / "metrics.jsonl").read_text() for d in finished()}
+    assert 1 <= len(done_before) < 3
+    stamps = {name: (root / "runs" / name / "run.json").stat().st_mtime_ns for name in done_before}
+
+    assert main(["sweep", "--config", str(path), "--resume", "--json"]) == 0
+    table = pq.read_table(root / "results.parquet").to_pandas()
+    assert len(table) == 3 and not table["stopped_early"].any()
+    for name, metrics in done_before.items():  # not rerun: the same run directory, untouched
+        assert (root / "runs" / name / "metrics.jsonl").read_text() == metrics
+        assert (root / "runs" / name / "run.json").stat().st_mtime_ns == stamps[name]
+    assert len(finished()) == 3
