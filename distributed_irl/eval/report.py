@@ -199,6 +199,21 @@ def _aligned(runs: list[_Run], x_key: str, y_key: str) -> tuple[np.ndarray, np.n
     return stacked[:, :, 0], stacked[:, :, 1]
 
 
+def levelling_off(steps: np.ndarray, rmse: np.ndarray, fraction: float = 0.9) -> float:
+    """Env steps at which the smoothed RMSE has made `fraction` of its improvement from its start to its minimum.
+
+    NaN if it never improved by 5 % of its start (nothing levels off).
+    """
+    valid = ~np.isnan(rmse)
+    if not valid.any():
+        return float("nan")
+    steps, rmse = steps[valid], rmse[valid]
+    if rmse[0] - rmse.min() < 0.05 * rmse[0]:
+        return float("nan")
+    target = rmse[0] - fraction * (rmse[0] - rmse.min())
+    return float(steps[np.argmax(rmse <= target)])
+
+
 def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
     """Feature RMSE against env interactions per IRL method; returns the final smoothed RMSE per method."""
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -214,7 +229,11 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
         ax.plot(steps, mean, color=COLOURS[method], label=LABELS[method])
         if not np.all(np.isnan(half)):
             ax.fill_between(steps, mean - half, mean + half, color=COLOURS[method], alpha=0.2)
-        finals[method] = {"env_steps": float(steps[-1]), "feature_rmse": float(mean[-1])}
+        finals[method] = {
+            "env_steps": float(steps[-1]),
+            "feature_rmse": float(mean[-1]),
+            "levels_off_env_steps": levelling_off(steps, mean),
+        }
     ax.set_xscale("log")
     ax.set_xlabel("environment interactions (steps, log scale)")
     ax.set_ylabel(f"feature-matching RMSE\n({RMSE_WINDOW}-point moving average)")
@@ -373,7 +392,7 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
     for method, info in report["methods"].items():
         lines.append(
             f"| {LABELS[method]} | {info['seeds']} | {', '.join(info['runs'])} | "
-            f"{info['env_steps']:.3g} | {info['wall_time_s']:.0f} |"
+            f"{info['env_steps']:,.0f} | {info['wall_time_s']:.0f} |"
         )
     lines += [
         "",
@@ -399,7 +418,15 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
     if report["feature_rmse"]:
         lines += ["", "Final smoothed feature RMSE:"]
         for method, final in report["feature_rmse"].items():
-            lines.append(f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:.3g} env steps")
+            level = final["levels_off_env_steps"]
+            lines.append(
+                f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:,.0f} env steps; "
+                + (
+                    f"90 % of its improvement made by {level:,.0f} env steps"
+                    if level is not None and np.isfinite(level)
+                    else "it did not improve"
+                )
+            )
     lines += ["", "## Figures", ""]
     for title, name in figures.items():
         lines += [f"### {title}", "", f"![{title}]({name})", ""]

@@ -129,3 +129,11 @@ def test_aggregate_and_drift_band_summarise_over_seeds() -> None:
 
 def test_moving_average_is_trailing_and_skips_nans() -> None:
     np.testing.assert_allclose(moving_average(np.array([1.0, 3.0, np.nan, 5.0]), 2), [1.0, 2.0, 3.0, 5.0])
+
+
+def test_levelling_off_is_where_90_percent_of_the_improvement_is_made() -> None:
+    from distributed_irl.eval.report import levelling_off
+
+    steps = np.array([1e3, 1e4, 1e5, 1e6])
+    assert levelling_off(steps, np.array([1.0, 0.5, 0.12, 0.1])) == 1e5
+    assert np.isnan(levelling_off(steps, np.array([np.nan, 1.0, 1.0, 0.99])))  # no real improvement

@@ -150,7 +150,7 @@ def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: 
         assert driver.poll() is None, "the sweep ended before it could be interrupted"
         time.sleep(0.5)
     time.sleep(3.0)  # let Tune record the finished trial
-    os.killpg(driver.pid, signal.SIGINT)  # Ctrl-C: Tune saves its state and stops
+    os.kill(driver.pid, signal.SIGINT)  # Ctrl-C: Tune saves its state and stops
     driver.wait(timeout=120)
     done_before = {d.name: (d / "metrics.jsonl").read_text() for d in finished()}
     assert 1 <= len(done_before) < 3
