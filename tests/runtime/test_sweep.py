@@ -16,7 +16,8 @@ import yaml
 
 from distributed_irl.cli import main
 from distributed_irl.config import load_config
-from distributed_irl.runtime.run_dir import latest_checkpoint
+from distributed_irl.runtime.run_dir import latest_checkpoint, load_checkpoint
+from distributed_irl.runtime.sweep import trial_resources
 from distributed_irl.sweep_config import load_sweep_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -163,3 +164,27 @@ def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: 
         assert (root / "runs" / name / "metrics.jsonl").read_text() == metrics
         assert (root / "runs" / name / "run.json").stat().st_mtime_ns == stamps[name]
     assert len(finished()) == 3
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_actors_trial_runs_the_ray_runtime_inside_its_placement_group(tmp_path: Path, data_cfg: Any) -> None:
+    small = {"runtime.worker_cpus": 0.25, "runtime.sac_cpus": 0.5, "runtime.reward_cpus": 0.25}
+    path = write_sweep(
+        tmp_path,
+        data_cfg.cache_dir,
+        overrides={**TINY, **small, "data.cache_dir": data_cfg.cache_dir, "data.ucy_dir": str(REPO / "data" / "ucy")},
+        space={"train.reward_every": {"grid": [3]}},
+        scheduler={"type": "fifo"},
+        trial={"mode": "actors"},
+        max_concurrent=1,
+    )
+    sweep = load_sweep_config(path)
+    bundles = trial_resources(sweep).bundles
+    assert bundles == [{"CPU": 0.5}, {"CPU": 0.25}, {"CPU": 0.5}, {"CPU": 0.25}]  # driver, 1 worker, SAC, reward
+    assert main(["sweep", "--config", str(path), "--json"]) == 0
+    table = pq.read_table(tmp_path / "sweeps" / "tiny" / "results.parquet").to_pandas()
+    run_dir = Path(table["run_dir"][0])
+    assert table["iteration"][0] == 300 and table["error"].isna().all()
+    state, _ = load_checkpoint(latest_checkpoint(run_dir))
+    assert "rollout_steps" in state and state["workers"] == []  # the Ray runtime's checkpoint, not serial's
