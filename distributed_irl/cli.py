@@ -305,7 +305,10 @@ def _report_text(report: dict[str, Any]) -> str:
             parts.append(f"{LABELS[method]} success {success:.2f}, intimate {intimate:.1f}, drift {drift:.2f} m")
         lines.append(f"{scene}: " + "; ".join(parts))
     held = [c for c in report["claims"] if c["holds"] is not None]
-    lines.append(f"paper's orderings that hold: {sum(c['holds'] for c in held)} of {len(held)} (see report.md)")
+    if held:
+        lines.append(f"paper's orderings that hold: {sum(c['holds'] for c in held)} of {len(held)} (see report.md)")
+    else:
+        lines.append("the paper's orderings need runs of all three methods (scripts/reproduce_paper.sh)")
     return "\n".join(lines)
 
 

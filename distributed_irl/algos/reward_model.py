@@ -22,12 +22,15 @@ from distributed_irl.types import EpisodeBatch
 
 
 def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
-    """numpy EpisodeBatch -> torch (float32 obs/actions, int64 indices)."""
+    """numpy EpisodeBatch -> torch (float32 obs/actions, int64 indices).
+
+    Copies: arrays that come out of Ray's object store are read-only, which torch cannot share.
+    """
     return EpisodeBatch(
-        obs=torch.as_tensor(np.asarray(batch.obs), dtype=torch.float32),
-        action=torch.as_tensor(np.asarray(batch.action), dtype=torch.float32),
-        step=torch.as_tensor(np.asarray(batch.step), dtype=torch.int64),
-        episode=torch.as_tensor(np.asarray(batch.episode), dtype=torch.int64),
+        obs=torch.tensor(np.asarray(batch.obs), dtype=torch.float32),
+        action=torch.tensor(np.asarray(batch.action), dtype=torch.float32),
+        step=torch.tensor(np.asarray(batch.step), dtype=torch.int64),
+        episode=torch.tensor(np.asarray(batch.episode), dtype=torch.int64),
         num_episodes=int(batch.num_episodes),
     )
 
