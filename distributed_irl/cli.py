@@ -250,25 +250,17 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 # --------------------------------------------------------------------------- evaluation
 
-SUMMARY_COLUMNS = (
-    ("success", "success", "{:.3f}"),
-    ("intimate_intrusions", "intimate", "{:.1f}"),
-    ("personal_intrusions", "personal", "{:.1f}"),
-    ("drift_mean_m", "drift_m", "{:.2f}"),
-    ("time_to_goal_s", "time_to_goal_s", "{:.1f}"),
-    ("path_length_m", "path_m", "{:.1f}"),
-    ("min_distance_m", "min_dist_m", "{:.2f}"),
-)
-
 
 def _summary_text(summaries: list[dict[str, Any]]) -> str:
+    from distributed_irl.eval.metrics import METRIC_COLUMNS
+
     lines = []
     for summary in summaries:
         lines.append(f"{summary['run_dir']} ({summary['algo']}, seed {summary['seed']}, {summary['checkpoint']}):")
-        header = ["scene", "method", "episodes", *(name for _, name, _ in SUMMARY_COLUMNS)]
+        header = ["scene", "method", "episodes", *(name for _, name, _ in METRIC_COLUMNS)]
         rows = [
             [scene, method, str(m["episodes"])]
-            + [("n/a" if m[key] is None else fmt.format(m[key])) for key, _, fmt in SUMMARY_COLUMNS]
+            + [("n/a" if m[key] is None else fmt.format(m[key])) for key, _, fmt in METRIC_COLUMNS]
             for scene, methods in summary["scenes"].items()
             for method, m in methods.items()
         ]

@@ -13,6 +13,7 @@ from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 from distributed_irl.envs.dynamics import CrowdState
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
+from distributed_irl.eval.evaluate import episode_actor
 from distributed_irl.nets.mlp import load_numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.types import Chunk, EpisodeStats, TransitionBatch, Weights
@@ -170,9 +171,4 @@ class RolloutWorker:
             self.set_weights(weights)
         core = self.env.core
         pedestrians = self.rollout_rng.integers(core.scene.num_pedestrians, size=num_episodes)
-
-        def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
-            with torch.no_grad():
-                return self.policy.deterministic(torch.as_tensor(obs)).numpy()
-
-        return run_episodes(core, pedestrians, act)
+        return run_episodes(core, pedestrians, episode_actor(core, self.policy))

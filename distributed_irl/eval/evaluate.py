@@ -6,6 +6,7 @@ A plain class: `runtime/evaluation.py` runs copies of it as Ray actors and write
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,18 @@ class PolicySpec:
 
     sac: SACConfig
     arrays: dict[str, np.ndarray]
+
+
+def episode_actor(core: CrowdCore, policy: TanhGaussianPolicy | None) -> Callable[[np.ndarray, CrowdState], np.ndarray]:
+    """What acts in an evaluated episode: the policy's mean action, or (None) the ground-truth tracker."""
+    if policy is None:
+        return lambda obs, state: core.ground_truth_action(state)
+
+    def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
+        with torch.no_grad():
+            return policy.deterministic(torch.as_tensor(obs)).numpy()
+
+    return act
 
 
 class Evaluator:
@@ -64,23 +77,15 @@ class Evaluator:
         """
         core = self.cores[scene]
         pedestrians = np.asarray(pedestrians, dtype=np.int64)
-        if policy is None:
-
-            def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
-                return core.ground_truth_action(state)
-
-        else:
+        net = None
+        if policy is not None:
             sac = policy.sac
             net = TanhGaussianPolicy(
                 feature_dim(self.features_cfg), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max
             )
             load_numpy_state_dict(net, policy.arrays)
             net.eval()
-
-            def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
-                with torch.no_grad():
-                    return net.deterministic(torch.as_tensor(obs)).numpy()
-
+        act = episode_actor(core, net)
         rollouts = run_episodes(core, pedestrians, act)
         return episode_metrics(rollouts, core.start_pos[pedestrians], core.dt)
 

@@ -29,6 +29,17 @@ SCALAR_METRICS = (
     "min_distance_m",
 )
 """The per-episode numbers that `aggregate` summarises (time to goal over the episodes that reached it)."""
+METRIC_COLUMNS = (
+    ("success", "success", "{:.3f}"),
+    ("intimate_intrusions", "intimate", "{:.1f}"),
+    ("personal_intrusions", "personal", "{:.1f}"),
+    ("drift_mean_m", "drift 0-10 s (m)", "{:.2f}"),
+    ("time_to_goal_s", "time to goal (s)", "{:.1f}"),
+    ("path_length_m", "path (m)", "{:.1f}"),
+    ("min_distance_m", "min distance (m)", "{:.2f}"),
+    ("num_collisions", "collision steps", "{:.2f}"),
+)
+"""(metric, column label, format) of the tables that `evaluate` prints and `report` writes."""
 
 
 def drift_steps(dt: float) -> int:
@@ -124,8 +135,8 @@ def aggregate(per_seed: list[dict[str, float]], confidence: float = 0.95) -> dic
     return out
 
 
-def drift_band(curves: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """Mean drift curve and its CI half-width at each step, from (seeds, H) per-seed mean curves."""
+def curve_band(curves: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Mean curve and its CI half-width at each point, from (seeds, H) per-seed curves (drift, RMSE)."""
     mean = np.full(curves.shape[1], np.nan)
     half = np.full(curves.shape[1], np.nan)
     for step in range(curves.shape[1]):

@@ -7,7 +7,9 @@ truth is deterministic, so it has one value and no interval.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -19,17 +21,17 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
 from distributed_irl.config import ExperimentConfig, load_config  # noqa: E402
 from distributed_irl.data.scenes import load_scene  # noqa: E402
 from distributed_irl.envs.dynamics import CrowdCore  # noqa: E402
 from distributed_irl.envs.render import SceneRenderer, write_video  # noqa: E402
-from distributed_irl.eval.evaluate import GROUND_TRUTH, read_table  # noqa: E402
+from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table  # noqa: E402
 from distributed_irl.eval.metrics import (  # noqa: E402
+    METRIC_COLUMNS,
     SCALAR_METRICS,
     aggregate,
-    drift_band,
+    curve_band,
     moving_average,
     seed_means,
 )
@@ -96,7 +98,7 @@ def summarise(runs: list[_Run]) -> dict[str, Any]:
             if not frames:
                 continue
             curves = np.stack([_drift_curve(f) for f in frames])
-            mean, half = drift_band(curves)
+            mean, half = curve_band(curves)
             per_method[method] = {
                 "metrics": aggregate([seed_means(_columns(f)) for f in frames]),
                 "episodes_per_seed": len(frames[0]),
@@ -108,6 +110,12 @@ def summarise(runs: list[_Run]) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ figures
+
+
+def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _bar_groups(ax: Any, summary: dict[str, Any], metric: str, ylabel: str) -> None:
@@ -146,9 +154,7 @@ def plot_intrusions(summary: dict[str, Any], path: Path) -> None:
     axes[1].set_title("Personal-space intrusions")
     axes[1].legend(fontsize=8)
     fig.suptitle("Intrusions (mean over seeds, 95% CI; ground truth is one deterministic replay)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_success(summary: dict[str, Any], path: Path) -> None:
@@ -157,9 +163,7 @@ def plot_success(summary: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_title("Goal-reaching success (mean over seeds, 95% CI)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
@@ -180,9 +184,7 @@ def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
         ax.set_ylabel("distance to the true position (m)")
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _aligned(runs: list[_Run], x_key: str, y_key: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -224,7 +226,7 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
             continue
         x, y = curves
         smooth = np.stack([moving_average(row, RMSE_WINDOW) for row in y])
-        mean, half = drift_band(smooth)
+        mean, half = curve_band(smooth)
         steps = x.mean(axis=0)
         ax.plot(steps, mean, color=COLOURS[method], label=LABELS[method])
         if not np.all(np.isnan(half)):
@@ -240,9 +242,7 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
     ax.set_title("Feature matching during training (mean over seeds, 95% CI)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
     return finals
 
 
@@ -262,9 +262,7 @@ def plot_interactions(runs: list[_Run], path: Path) -> None:
     ax.set_title("Environment interactions per IRL iteration")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
@@ -277,29 +275,22 @@ def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
     scene_data = load_scene(scene, cfg.data)
     gt = _rows(runs[0], GROUND_TRUTH, scene).sort_values(["success", "episode_steps"], ascending=False)
     pedestrians = [int(p) for p in gt["pedestrian"][:VIDEO_EPISODES]]  # long episodes the ground truth completes
-    panels: list[tuple[CrowdCore, Any]] = []
+    panels = []
     for method in [GROUND_TRUTH, *methods]:
         run = runs[0] if method == GROUND_TRUTH else first[method]
-        env_cfg = run.cfg.env.__class__(**{**run.cfg.env.__dict__, "scene": scene})
-        core = CrowdCore(scene_data, env_cfg, run.cfg.features)
-        policy = None if method == GROUND_TRUTH else load_policy(run.dir)[1]
-        panels.append((core, policy))
+        core = CrowdCore(scene_data, dataclasses.replace(run.cfg.env, scene=scene), run.cfg.features)
+        panels.append((core, episode_actor(core, None if method == GROUND_TRUTH else load_policy(run.dir)[1])))
     renderer = SceneRenderer(scene_data)
     frames = []
     for pedestrian in pedestrians:
         tracks = []
-        for core, policy in panels:
+        for core, act in panels:
             state, obs = core.reset(np.array([pedestrian]))
             shots = []
             renderer.reset_trail()
             for _ in range(VIDEO_MAX_STEPS):
                 shots.append(renderer.draw(core, state))
-                if policy is None:
-                    action = core.ground_truth_action(state)
-                else:
-                    with torch.no_grad():
-                        action = policy.deterministic(torch.as_tensor(obs.features)).numpy()
-                state, obs = core.step(state, action)
+                state, obs = core.step(state, act(obs.features, state))
                 if obs.terminated[0] or obs.truncated[0]:
                     break
             shots.append(renderer.draw(core, state))
@@ -330,18 +321,6 @@ def _cell(stat: dict[str, Any], fmt: str) -> str:
         return "n/a"
     text = fmt.format(mean)
     return text if half is None or not np.isfinite(half) else f"{text} ± {fmt.format(half)}"
-
-
-TABLE_COLUMNS = (
-    ("success", "success", "{:.3f}"),
-    ("intimate_intrusions", "intimate", "{:.1f}"),
-    ("personal_intrusions", "personal", "{:.1f}"),
-    ("drift_mean_m", "drift 0-10 s (m)", "{:.2f}"),
-    ("time_to_goal_s", "time to goal (s)", "{:.1f}"),
-    ("path_length_m", "path (m)", "{:.1f}"),
-    ("min_distance_m", "min distance (m)", "{:.2f}"),
-    ("num_collisions", "collision steps", "{:.2f}"),
-)
 
 
 def _claims(summary: dict[str, Any]) -> list[dict[str, Any]]:
@@ -404,10 +383,10 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
     ]
     for scene, methods in report["summary"].items():
         lines += [f"## {scene}", ""]
-        lines.append("| method | episodes | " + " | ".join(name for _, name, _ in TABLE_COLUMNS) + " |")
-        lines.append("|---" * (len(TABLE_COLUMNS) + 2) + "|")
+        lines.append("| method | episodes | " + " | ".join(name for _, name, _ in METRIC_COLUMNS) + " |")
+        lines.append("|---" * (len(METRIC_COLUMNS) + 2) + "|")
         for method, info in methods.items():
-            cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in TABLE_COLUMNS]
+            cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in METRIC_COLUMNS]
             lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
@@ -476,7 +455,7 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
     report: dict[str, Any] = {
         "written": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": f"{platform.node()} ({platform.system()} {platform.machine()}, "
-        f"{__import__('os').cpu_count()} CPUs, Python {platform.python_version()})",
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()})",
         "command": command,
         "commits": sorted({r.commit for r in runs}),
         "methods": methods,

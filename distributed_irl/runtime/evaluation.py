@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import ray
 from tqdm import tqdm
 
-from distributed_irl.config import config_to_dict
+from distributed_irl.config import ExperimentConfig, config_to_dict
 from distributed_irl.eval.evaluate import GROUND_TRUTH, Evaluator, PolicySpec, metrics_table, write_table
 from distributed_irl.eval.metrics import seed_means
 from distributed_irl.nets.mlp import numpy_state_dict
@@ -30,6 +30,15 @@ from distributed_irl.runtime.run_dir import (
 
 CHUNK_EPISODES = 64
 """Pedestrians per evaluation task: big enough to batch the env, small enough to balance the actors."""
+
+
+class _Run(NamedTuple):
+    dir: Path
+    cfg: ExperimentConfig
+    checkpoint: Path
+    policy: PolicySpec
+    env_key: str
+    """Runs with the same env, feature and data config share one ground truth and one actor pool."""
 
 
 def _checkpoint_folder(run_dir: Path, checkpoint: str | None) -> Path:
@@ -57,50 +66,52 @@ def evaluate_runs(
     """Evaluate each run's policy and the ground truth; returns one summary per run (also in summary.json)."""
     runs = []
     for run_dir in run_dirs:
-        cfg = load_run_config(run_dir)
+        cfg = load_run_config(run_dir)  # first: a folder that is not a run is named as such
         unknown = [s for s in scenes if s not in cfg.data.scenes]
         if unknown:
             raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
         folder = _checkpoint_folder(run_dir, checkpoint)
         _, policy = load_policy(run_dir, folder)
         env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
-        runs.append((run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key))
-    first_cfg = runs[0][1]
+        runs.append(_Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key))
+    first_cfg = runs[0].cfg
     started = connect(first_cfg, mode)
     try:
         workers = num_workers or first_cfg.runtime.num_rollout_workers
         pools: dict[str, list[Any]] = {}
-        for _, cfg, _, _, env_key in runs:
-            if env_key not in pools:
+        for run in runs:
+            if run.env_key not in pools:
+                cfg = run.cfg
                 remote = ray.remote(num_cpus=cfg.runtime.worker_cpus)(Evaluator)
-                pools[env_key] = [
+                pools[run.env_key] = [
                     remote.remote(cfg.env, cfg.features, cfg.data, scenes, cfg.train.torch_threads)
                     for _ in range(workers)
                 ]
         sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
-        # Tasks: (env key, run index or None for the ground truth, scene, pedestrians).
-        tasks: list[tuple[str, int | None, str, np.ndarray]] = []
+        # Tasks: (env key, run index or None for the ground truth, scene) and a chunk of pedestrians.
+        tasks: list[tuple[tuple[str, int | None, str], np.ndarray]] = []
         for key in pools:
-            for index in [None, *(i for i, run in enumerate(runs) if run[4] == key)]:
+            for index in [None, *(i for i, run in enumerate(runs) if run.env_key == key)]:
                 for scene in scenes:
                     everyone = np.arange(sizes[key][scene])
                     tasks.extend(
-                        (key, index, scene, chunk)
+                        ((key, index, scene), chunk)
                         for chunk in np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
                     )
         pending: dict[Any, int] = {}
-        for number, (key, index, scene, chunk) in enumerate(tasks):
+        for number, ((key, index, scene), chunk) in enumerate(tasks):
             pool = pools[key]
-            spec = None if index is None else runs[index][3]
+            spec = None if index is None else runs[index].policy
             pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
         results: dict[int, dict[str, np.ndarray]] = {}
-        total = sum(len(task[3]) for task in tasks)
-        with tqdm(total=total, desc="evaluate", unit="episode", disable=not progress) as bar:
+        with tqdm(
+            total=sum(len(chunk) for _, chunk in tasks), desc="evaluate", unit="episode", disable=not progress
+        ) as bar:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 number = pending.pop(done[0])
                 results[number] = ray.get(done[0])
-                bar.update(len(tasks[number][3]))
+                bar.update(len(tasks[number][1]))
         for pool in pools.values():
             for actor in pool:
                 ray.kill(actor)
@@ -108,29 +119,35 @@ def evaluate_runs(
         if started:
             ray.shutdown()
 
+    # The chunks of each (env key, run or ground truth, scene), joined in pedestrian order.
+    parts: dict[tuple[str, int | None, str], list[dict[str, np.ndarray]]] = {}
+    for number, (group, _) in enumerate(tasks):
+        parts.setdefault(group, []).append(results[number])
+    joined = {
+        group: {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
+        for group, chunks in parts.items()
+    }
+
     summaries = []
-    for index, (run_dir, cfg, folder, _, key) in enumerate(runs):
+    for index, run in enumerate(runs):
         tables = []
         summary: dict[str, Any] = {
-            "run_dir": str(run_dir),
-            "algo": cfg.train.algo,
-            "seed": cfg.seed,
-            "checkpoint": folder.name,
+            "run_dir": str(run.dir),
+            "algo": run.cfg.train.algo,
+            "seed": run.cfg.seed,
+            "checkpoint": run.checkpoint.name,
             "scenes": {},
         }
         for scene in scenes:
-            for method, who in ((cfg.train.algo, index), (GROUND_TRUTH, None)):
-                parts = [
-                    results[n] for n, task in enumerate(tasks) if task[0] == key and task[1] == who and task[2] == scene
-                ]
-                columns = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+            for method, who in ((run.cfg.train.algo, index), (GROUND_TRUTH, None)):
+                columns = joined[(run.env_key, who, scene)]
                 tables.append(
                     metrics_table(
                         columns,
-                        run=run_dir.name,
+                        run=run.dir.name,
                         method=method,
-                        seed=cfg.seed if who is not None else -1,
-                        checkpoint=folder.name,
+                        seed=run.cfg.seed if who is not None else -1,
+                        checkpoint=run.checkpoint.name,
                         scene=scene,
                     )
                 )
@@ -138,7 +155,7 @@ def evaluate_runs(
                     "episodes": len(columns["pedestrian"]),
                     **seed_means(columns),
                 }
-        out = run_dir / "eval"
+        out = run.dir / "eval"
         out.mkdir(exist_ok=True)
         write_table(tables, out / "episodes.parquet")
         write_text_atomic(out / "summary.json", json.dumps(json_safe(summary), indent=2) + "\n")

@@ -178,14 +178,14 @@ def run_sweep(sweep: SweepConfig, mode: str = "local", resume: bool = False, pro
     rows = []
     for index in range(len(results)):
         result = results[index]
-        trial_id = Path(result.path).name if result.path else "unknown"
         metrics = result.metrics or {}
-        run_name = f"trial-{metrics.get('trial_id', trial_id)}"
+        # A trial that failed before its first report has no trial_id metric; its Tune folder names it.
+        trial_id = str(metrics.get("trial_id") or Path(result.path or "unknown").name)
         reports = int(metrics.get("training_iteration", 0))
-        run_dir = root / "runs" / run_name
+        run_dir = root / "runs" / f"trial-{trial_id}"
         budget = load_run_config(run_dir).train.iterations if (run_dir / "config.yaml").exists() else 0
-        row = {
-            "trial_id": metrics.get("trial_id", trial_id),
+        row: dict[str, Any] = {
+            "trial_id": trial_id,
             "run_dir": str(run_dir),
             **{f"param.{key}": (result.config or {}).get(key) for key in (d.key for d in sweep.space)},
             "reports": reports,

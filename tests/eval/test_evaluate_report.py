@@ -95,13 +95,12 @@ def test_evaluate_and_report_refuse_unfit_runs(
 def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
     out = tmp_path / "smoke"
     env = {**os.environ, "DISTRIBUTED_IRL": str(REPO / ".venv" / "bin" / "distributed-irl")}
-    result = subprocess.run(
-        [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-    )
+
+    def reproduce() -> subprocess.CompletedProcess[str]:
+        command = [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)]
+        return subprocess.run(command, capture_output=True, text=True, env=env, timeout=900)
+
+    result = reproduce()
     assert result.returncode == 0, result.stderr[-2000:]
     report = json.loads((out / "report" / "report.json").read_text())
     assert {m: info["seeds"] for m, info in report["methods"].items()} == {
@@ -112,12 +111,6 @@ def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
     assert set(report["summary"]) == {"students003", "zara"}
     assert re.search(r"trained 6 runs in \d+ s", result.stdout)
     # Running it again continues: every run is already at its budget.
-    again = subprocess.run(
-        [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-    )
+    again = reproduce()
     assert again.returncode == 0, again.stderr[-2000:]
     assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000600"

@@ -9,7 +9,7 @@ from distributed_irl.config import EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
-from distributed_irl.eval.metrics import aggregate, drift_band, episode_metrics, moving_average, t_interval
+from distributed_irl.eval.metrics import aggregate, curve_band, episode_metrics, moving_average, t_interval
 
 FPS = 25.0
 
@@ -118,11 +118,11 @@ def test_t_interval_matches_the_student_t_formula() -> None:
     assert np.isnan(t_interval(np.array([1.0]))[1])
 
 
-def test_aggregate_and_drift_band_summarise_over_seeds() -> None:
+def test_aggregate_and_curve_band_summarise_over_seeds() -> None:
     stats = aggregate([{"success": 0.5}, {"success": 0.7}])
     assert stats["success"]["mean"] == pytest.approx(0.6)
     assert stats["success"]["num_seeds"] == 2
-    mean, half = drift_band(np.array([[0.0, 1.0], [0.0, 3.0]]))
+    mean, half = curve_band(np.array([[0.0, 1.0], [0.0, 3.0]]))
     np.testing.assert_allclose(mean, [0.0, 2.0])
     assert half[0] == 0.0 and half[1] > 0
 
