@@ -28,7 +28,8 @@ import numpy as np
 import ray
 import torch
 from ray.exceptions import RayActorError
-from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+from ray.util.placement_group import get_current_placement_group
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy, PlacementGroupSchedulingStrategy
 from tqdm import tqdm
 
 from distributed_irl.actors.replay import ReplayBuffer
@@ -180,6 +181,39 @@ def connect(cfg: ExperimentConfig, mode: str) -> bool:
     return True
 
 
+def actor_bundles(cfg: ExperimentConfig) -> list[dict[str, float]]:
+    """The CPUs of each actor that holds a share, in placement-group bundle order: workers, SAC, reward."""
+    rt = cfg.runtime
+    bundles = [{"CPU": rt.worker_cpus} for _ in range(rt.num_rollout_workers)]
+    bundles.append({"CPU": rt.sac_cpus})
+    if cfg.train.algo != "sac_handcrafted":
+        bundles.append({"CPU": rt.reward_cpus})
+    return bundles
+
+
+def _bundle_placements(cfg: ExperimentConfig) -> list[dict[str, Any]]:
+    """Scheduling options that pin each actor to its own bundle when the driver runs in a placement group.
+
+    Left to Ray, an actor may land in any bundle with room, and a 0.25-CPU worker in the SAC
+    learner's 0.5-CPU bundle leaves the learner pending for ever: the bundles are assigned here.
+    The driver's own bundles (a Tune trial's first one) come before the actors'.
+    """
+    bundles = actor_bundles(cfg)
+    group = get_current_placement_group()
+    if group is None:
+        return [{} for _ in bundles]
+    specs = [{"CPU": float(spec.get("CPU", 0.0))} for spec in group.bundle_specs]
+    offset = len(specs) - len(bundles)
+    if offset < 0 or specs[offset:] != bundles:
+        raise ValueError(
+            f"runtime: the placement group's bundles {specs} do not end with this config's actor bundles {bundles}"
+        )
+    return [
+        {"scheduling_strategy": PlacementGroupSchedulingStrategy(group, placement_group_bundle_index=offset + i)}
+        for i in range(len(bundles))
+    ]
+
+
 class RayTrainer:
     """The driver: starts the actors, moves chunks, schedules learner calls, logs and checkpoints."""
 
@@ -194,12 +228,13 @@ class RayTrainer:
         if self.irl:
             load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
         seeds = run_seeds(cfg)
+        self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
-        worker_cls = ray.remote(RolloutWorker).options(
-            num_cpus=rt.worker_cpus, max_restarts=rt.max_worker_restarts, max_task_retries=0
-        )
+        worker_cls = ray.remote(RolloutWorker)
         self.workers = [
-            worker_cls.remote(**worker_kwargs(cfg, seeds, i, rt.num_rollout_workers))
+            worker_cls.options(
+                num_cpus=rt.worker_cpus, max_restarts=rt.max_worker_restarts, max_task_retries=0, **self.placements[i]
+            ).remote(**worker_kwargs(cfg, seeds, i, rt.num_rollout_workers))
             for i in range(rt.num_rollout_workers)
         ]
         self._start_stateful_actors()
@@ -231,9 +266,10 @@ class RayTrainer:
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         kwargs = replay_kwargs(self.cfg, run_seeds(self.cfg), error_buffer=rt.error_buffer)
         self.replay = ray.remote(ReplayBuffer).options(num_cpus=0, scheduling_strategy=here).remote(**kwargs)
-        self.sac = ray.remote(_SACLearner).options(num_cpus=rt.sac_cpus).remote(self.cfg, self.replay)
+        placements = self.placements[rt.num_rollout_workers :]  # SAC, then reward
+        self.sac = ray.remote(_SACLearner).options(num_cpus=rt.sac_cpus, **placements[0]).remote(self.cfg, self.replay)
         self.reward = (
-            ray.remote(_RewardLearner).options(num_cpus=rt.reward_cpus).remote(self.cfg, self.replay)
+            ray.remote(_RewardLearner).options(num_cpus=rt.reward_cpus, **placements[1]).remote(self.cfg, self.replay)
             if self.irl
             else None
         )

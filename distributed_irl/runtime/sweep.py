@@ -29,7 +29,7 @@ from distributed_irl.config import ExperimentConfig, save_config
 from distributed_irl.data.scenes import write_parquet_atomic
 from distributed_irl.eval.evaluate import Evaluator, PolicySpec
 from distributed_irl.eval.metrics import seed_means
-from distributed_irl.runtime.ray_runtime import connect, train_ray
+from distributed_irl.runtime.ray_runtime import actor_bundles, connect, train_ray
 from distributed_irl.runtime.run_dir import load_run_config, write_text_atomic
 from distributed_irl.runtime.serial import train_serial
 from distributed_irl.sweep_config import VALIDATION_METRICS, SweepConfig
@@ -63,13 +63,7 @@ def trial_resources(sweep: SweepConfig) -> Any:
     """What one trial reserves: its CPUs (serial) or a placement group with a bundle per actor."""
     if sweep.trial_mode == "serial":
         return {"cpu": sweep.trial_cpus}
-    rt = sweep.base_cfg.runtime
-    bundles = [{"CPU": _DRIVER_CPUS}]
-    bundles += [{"CPU": rt.worker_cpus} for _ in range(rt.num_rollout_workers)]
-    bundles.append({"CPU": rt.sac_cpus})
-    if sweep.base_cfg.train.algo != "sac_handcrafted":
-        bundles.append({"CPU": rt.reward_cpus})
-    return tune.PlacementGroupFactory(bundles)
+    return tune.PlacementGroupFactory([{"CPU": _DRIVER_CPUS}, *actor_bundles(sweep.base_cfg)])
 
 
 class _Validator:

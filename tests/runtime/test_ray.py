@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from distributed_irl.config import load_config
-from distributed_irl.runtime.ray_runtime import train_ray
+from distributed_irl.runtime.ray_runtime import RayTrainer, actor_bundles, train_ray
 from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
 from distributed_irl.runtime.serial import train_serial
 
@@ -117,3 +117,39 @@ def test_killed_driver_resumes_to_its_budget(ray_local: object, tiny_cfg: Any, t
     assert iterations == sorted(set(iterations))  # nothing logged twice
     events = [json.loads(line)["event"] for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert "resumed" in events
+
+
+def test_actors_fill_their_own_bundles_of_a_placement_group(ray_local: Any, tiny_cfg: Any, tmp_path: Path) -> None:
+    import ray
+    from ray.util.placement_group import placement_group, remove_placement_group
+    from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+    def bundle_use(cfg: Any, run_dir: Path) -> dict[str, float]:
+        """Starts the trainer's actors inside the group; the actor bundles' free CPUs. A closure: pickled by value."""
+        trainer = RayTrainer(cfg, run_dir, progress=False)
+        actors = [*trainer.workers, trainer.sac, trainer.reward]
+        ray.get([actor.__ray_ready__.remote() for actor in actors])
+        group = ray.util.get_current_placement_group()
+        free = ray.available_resources()
+        return {str(i): free.get(f"CPU_group_{i}_{group.id.hex()}", 0.0) for i in range(1, group.bundle_count)}
+
+    # The driver's 0.5 CPUs, then a 0.25-CPU worker, the 0.5-CPU SAC learner and the 0.25-CPU reward
+    # learner: Ray alone may put the worker into the SAC learner's bundle and leave the learner pending.
+    cfg = tiny_cfg(*SCHEDULE, "runtime.sac_cpus=0.5", "train.name=pg")
+    bundles = [{"CPU": 0.5}, *actor_bundles(cfg)]
+    assert bundles == [{"CPU": 0.5}, {"CPU": 0.25}, {"CPU": 0.5}, {"CPU": 0.25}]
+    for specs, run_name in ((bundles, "pg"), ([{"CPU": 0.5}, {"CPU": 0.5}], "wrong")):
+        group = placement_group(specs)
+        ray.get(group.ready(), timeout=60)
+        in_group = PlacementGroupSchedulingStrategy(group, 0, placement_group_capture_child_tasks=True)
+        use = (
+            ray.remote(bundle_use).options(num_cpus=0.5, scheduling_strategy=in_group).remote(cfg, tmp_path / run_name)
+        )
+        try:
+            if specs == bundles:
+                assert ray.get(use, timeout=120) == {"1": 0.0, "2": 0.0, "3": 0.0}  # each actor fills its bundle
+            else:
+                with pytest.raises(ValueError, match="do not end with this config's actor bundles"):
+                    ray.get(use, timeout=120)
+        finally:
+            remove_placement_group(group)

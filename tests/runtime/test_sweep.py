@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -153,6 +154,8 @@ def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: 
     time.sleep(3.0)  # let Tune record the finished trial
     os.kill(driver.pid, signal.SIGINT)  # Ctrl-C: Tune saves its state and stops
     driver.wait(timeout=120)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(driver.pid, signal.SIGKILL)  # whatever of its Ray instance outlived the driver
     done_before = {d.name: (d / "metrics.jsonl").read_text() for d in finished()}
     assert 1 <= len(done_before) < 3
     stamps = {name: (root / "runs" / name / "run.json").stat().st_mtime_ns for name in done_before}
