@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP)
 
 # The main job: a quickstart ReplayIRL training in local Ray mode on students001, evaluation on every
-# pedestrian of students003 and zara, and the report (about 10 minutes on 2 cores).
+# pedestrian of students003 and zara, and the report (about 5 minutes on 2 cores after the install).
 DEMO := quickstart-$(shell date +%Y%m%d-%H%M%S)
 demo: $(STAMP)
 	$(BIN)/distributed-irl data prepare

@@ -124,7 +124,6 @@ def _dimension(path: Path, key: str, spec: Any, base: str, overrides: list[str])
     if kind in ("grid", "choice"):
         if not values:
             raise _fail(path, where, f"{kind} is empty")
-        probes = values
     else:
         if len(values) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             raise _fail(path, where, f"{kind} takes [low, high] numbers, got {values!r}")
@@ -134,8 +133,7 @@ def _dimension(path: Path, key: str, spec: Any, base: str, overrides: list[str])
         if kind == "loguniform" and low <= 0:
             raise _fail(path, where, f"loguniform needs low > 0, got {low:g}")
         values = [low, high]
-        probes = values
-    for value in probes:  # every value (or both ends) must make a valid training config
+    for value in values:  # every value (or both ends) must make a valid training config
         try:
             load_config(base, [*overrides, f"{key}={_yaml_value(value)}"])
         except ConfigError as exc:
@@ -161,10 +159,11 @@ _KEYS = {
 }
 
 
-def _positive_int(path: Path, raw: dict[str, Any], key: str, default: int) -> int:
+def _positive_int(path: Path, raw: dict[str, Any], key: str, default: int, section: str = "") -> int:
+    """raw[key] (or the default) as an integer >= 1; `section` prefixes the key in the message."""
     value = raw.get(key, default)
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise _fail(path, key, f"must be an integer >= 1, got {value!r}")
+        raise _fail(path, f"{section}{key}", f"must be an integer >= 1, got {value!r}")
     return value
 
 
@@ -239,8 +238,8 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
     scheduler = scheduler_raw.get("type", "fifo")
     if scheduler not in SCHEDULERS:
         raise _fail(path, "scheduler.type", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}")
-    grace = _positive_int(path, scheduler_raw, "grace_period", 1)
-    factor = _positive_int(path, scheduler_raw, "reduction_factor", 2)
+    grace = _positive_int(path, scheduler_raw, "grace_period", 1, "scheduler.")
+    factor = _positive_int(path, scheduler_raw, "reduction_factor", 2, "scheduler.")
     if factor < 2:
         raise _fail(path, "scheduler.reduction_factor", "must be >= 2")
 
@@ -272,7 +271,7 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
         trial_mode=trial_mode,
         trial_cpus=float(cpus),
         validation_scene=scene,
-        validation_pedestrians=_positive_int(path, validation, "num_pedestrians", 64),
+        validation_pedestrians=_positive_int(path, validation, "num_pedestrians", 64, "validation."),
         storage=str(raw.get("storage", "sweeps")),
         seed=seed,
         base_cfg=base_cfg,

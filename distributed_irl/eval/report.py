@@ -16,18 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from distributed_irl.config import ExperimentConfig, load_config  # noqa: E402
-from distributed_irl.data.scenes import load_scene  # noqa: E402
-from distributed_irl.envs.dynamics import CrowdCore  # noqa: E402
-from distributed_irl.envs.render import SceneRenderer, write_video  # noqa: E402
-from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table  # noqa: E402
-from distributed_irl.eval.metrics import (  # noqa: E402
+from distributed_irl.data.scenes import load_scene
+from distributed_irl.envs.dynamics import CrowdCore
+from distributed_irl.envs.render import SceneRenderer, write_video
+from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table
+from distributed_irl.eval.metrics import (
     METRIC_COLUMNS,
     SCALAR_METRICS,
     aggregate,
@@ -35,7 +30,8 @@ from distributed_irl.eval.metrics import (  # noqa: E402
     moving_average,
     seed_means,
 )
-from distributed_irl.runtime.run_dir import json_safe, load_policy, read_metrics, write_text_atomic  # noqa: E402
+from distributed_irl.plotting import plt, save_figure
+from distributed_irl.runtime.run_dir import json_safe, load_policy, load_run_config, read_metrics, write_text_atomic
 
 METHODS = ("replay_irl", "det_medirl", "sac_handcrafted", GROUND_TRUTH)
 LABELS = {
@@ -56,7 +52,7 @@ VIDEO_MAX_STEPS = 250
 class _Run:
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
-        self.cfg: ExperimentConfig = load_config(run_dir / "config.yaml")
+        self.cfg = load_run_config(run_dir)
         self.table = read_table(run_dir / "eval" / "episodes.parquet").to_pandas()
         self.metrics = read_metrics(run_dir)
         info = run_dir / "run.json"
@@ -112,12 +108,6 @@ def summarise(runs: list[_Run]) -> dict[str, Any]:
 # ------------------------------------------------------------------ figures
 
 
-def _save(fig: Any, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def _bar_groups(ax: Any, summary: dict[str, Any], metric: str, ylabel: str) -> None:
     scenes = list(summary)
     methods = [m for m in METHODS if any(m in summary[s] for s in scenes)]
@@ -154,7 +144,7 @@ def plot_intrusions(summary: dict[str, Any], path: Path) -> None:
     axes[1].set_title("Personal-space intrusions")
     axes[1].legend(fontsize=8)
     fig.suptitle("Intrusions (mean over seeds, 95% CI; ground truth is one deterministic replay)", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_success(summary: dict[str, Any], path: Path) -> None:
@@ -163,7 +153,7 @@ def plot_success(summary: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_title("Goal-reaching success (mean over seeds, 95% CI)")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
@@ -184,7 +174,7 @@ def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
         ax.set_ylabel("distance to the true position (m)")
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _aligned(runs: list[_Run], x_key: str, y_key: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -242,7 +232,7 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
     ax.set_title("Feature matching during training (mean over seeds, 95% CI)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
     return finals
 
 
@@ -262,7 +252,7 @@ def plot_interactions(runs: list[_Run], path: Path) -> None:
     ax.set_title("Environment interactions per IRL iteration")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
@@ -407,7 +397,7 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
                 )
             )
     lines += ["", "## Figures", ""]
-    for title, name in figures.items():
+    for name, title in figures.items():
         lines += [f"### {title}", "", f"![{title}]({name})", ""]
     if report.get("video"):
         video = report["video"]
@@ -429,18 +419,18 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(runs)
     dt = 1.0 / runs[0].cfg.data.fps
-    figures = {
-        "Intimate and personal intrusions": "intrusions.png",
-        "Goal-reaching success": "success.png",
-        "Drift from the ground truth over the first 10 s": "drift.png",
-        "Feature-matching RMSE against environment interactions": "feature_rmse.png",
-        "Environment interactions against IRL iterations": "interactions.png",
+    figures = {  # file: title
+        "intrusions.png": "Intimate and personal intrusions",
+        "success.png": "Goal-reaching success",
+        "drift.png": "Drift from the ground truth over the first 10 s",
+        "feature_rmse.png": "Feature-matching RMSE against environment interactions",
+        "interactions.png": "Environment interactions against IRL iterations",
     }
-    plot_intrusions(summary, out_dir / figures["Intimate and personal intrusions"])
-    plot_success(summary, out_dir / figures["Goal-reaching success"])
-    plot_drift(summary, dt, out_dir / figures["Drift from the ground truth over the first 10 s"])
-    finals = plot_feature_rmse(runs, out_dir / figures["Feature-matching RMSE against environment interactions"])
-    plot_interactions(runs, out_dir / figures["Environment interactions against IRL iterations"])
+    plot_intrusions(summary, out_dir / "intrusions.png")
+    plot_success(summary, out_dir / "success.png")
+    plot_drift(summary, dt, out_dir / "drift.png")
+    finals = plot_feature_rmse(runs, out_dir / "feature_rmse.png")
+    plot_interactions(runs, out_dir / "interactions.png")
     methods: dict[str, Any] = {}
     for method in METHODS[:-1]:
         group = [r for r in runs if r.algo == method]
@@ -462,7 +452,7 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
         "summary": summary,
         "claims": _claims(summary),
         "feature_rmse": finals,
-        "figures": list(figures.values()),
+        "figures": list(figures),
         "video": None,
     }
     if video:

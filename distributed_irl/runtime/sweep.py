@@ -197,8 +197,7 @@ def run_sweep(sweep: SweepConfig, mode: str = "local", resume: bool = False, pro
     rows.sort(key=lambda r: r["trial_id"])
     table = pa.Table.from_pylist(rows)
     write_parquet_atomic(table, root / "results.parquet")
-    table.to_pandas().to_csv(root / "results.csv.tmp", index=False)
-    (root / "results.csv.tmp").replace(root / "results.csv")
+    write_text_atomic(root / "results.csv", table.to_pandas().to_csv(index=False))
 
     scored = [r for r in rows if r["error"] is None and r.get(sweep.metric) is not None]
     summary: dict[str, Any] = {
@@ -234,10 +233,7 @@ def run_sweep(sweep: SweepConfig, mode: str = "local", resume: bool = False, pro
 
 
 def plot_metric_vs_params(sweep: SweepConfig, rows: list[dict[str, Any]], best: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from distributed_irl.plotting import plt, save_figure
 
     dims = list(sweep.space)
     fig, axes = plt.subplots(1, len(dims), figsize=(4.5 * len(dims), 3.8), squeeze=False)
@@ -272,6 +268,4 @@ def plot_metric_vs_params(sweep: SweepConfig, rows: list[dict[str, Any]], best: 
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.suptitle(f"Sweep {sweep.name}: {sweep.metric} against each swept parameter", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

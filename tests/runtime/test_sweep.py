@@ -84,6 +84,8 @@ def test_invalid_metric_scheduler_and_validation_scene_are_named(tmp_path: Path,
         ({"metric": "validation_success"}, "metric: validation_success needs a validation scene"),
         ({"validation": {"scene": "mars"}}, "validation.scene: unknown scene 'mars'"),
         ({"num_samples": 0}, "num_samples: must be an integer >= 1"),
+        ({"scheduler": {"type": "asha", "grace_period": 0}}, "scheduler.grace_period: must be an integer >= 1"),
+        ({"validation": {"scene": "zara", "num_pedestrians": 0}}, "validation.num_pedestrians: must be an integer"),
         ({"colour": "red"}, "colour: unknown key"),
     ]
     for settings, message in cases:
