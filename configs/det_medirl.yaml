@@ -1,8 +1,15 @@
 # det-MEDIRL in the paper's modified form: 2,000 reward iterations, each after 500 env steps of
 # SAC on the relabelled reward and 16 fresh deterministic roll-outs (every env step counted).
+# The reward net is det-MEDIRL's own (Konar et al.'s code, IMPLEMENTATION_NOTES §2.2 and §2.4): a tanh
+# head and lr 1e-3. The linear head at 1e-4 of ReplayIRL did not move its feature RMSE in 20
+# iterations (docs/results/ablations/).
 defaults: base.yaml
 env:
   scene: students001
+irl:
+  output: tanh
+  lr: 1.0e-3
+  absorbing: false
 train:
   algo: det_medirl
   iterations: 2000

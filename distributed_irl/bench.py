@@ -105,6 +105,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         step=np.zeros(size, np.int64),
         episode_id=np.zeros(size, np.int64),
         policy_version=np.zeros(size, np.int64),
+        behaviour_log_prob=np.zeros(size, np.float32),
     )
 
     def rate(fn: Any) -> float:

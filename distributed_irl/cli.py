@@ -252,21 +252,25 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def _summary_text(summaries: list[dict[str, Any]]) -> str:
-    from distributed_irl.eval.metrics import METRIC_COLUMNS
+    from distributed_irl.eval.metrics import METRIC_COLUMNS, OUTCOME_COLUMNS
 
     lines = []
     for summary in summaries:
         lines.append(f"{summary['run_dir']} ({summary['algo']}, seed {summary['seed']}, {summary['checkpoint']}):")
-        header = ["scene", "method", "episodes", *(name for _, name, _ in METRIC_COLUMNS)]
-        rows = [
-            [scene, method, str(m["episodes"])]
-            + [("n/a" if m[key] is None else fmt.format(m[key])) for key, _, fmt in METRIC_COLUMNS]
-            for scene, methods in summary["scenes"].items()
-            for method, m in methods.items()
-        ]
-        widths = [max(len(x) for x in col) for col in zip(header, *rows)]
-        lines += ["  " + "  ".join(x.rjust(w) for x, w in zip(row, widths)) for row in [header, *rows]]
-    lines.append("(per-episode means; intrusions are pedestrian-steps inside the zone; tables in <run>/eval/)")
+        for columns in (METRIC_COLUMNS, OUTCOME_COLUMNS):
+            header = ["scene", "method", "episodes", *(name for _, name, _ in columns)]
+            rows = [
+                [scene, method, str(m["episodes"])]
+                + [("n/a" if m[key] is None else fmt.format(m[key])) for key, _, fmt in columns]
+                for scene, methods in summary["scenes"].items()
+                for method, m in methods.items()
+            ]
+            widths = [max(len(x) for x in col) for col in zip(header, *rows)]
+            lines += ["  " + "  ".join(x.rjust(w) for x, w in zip(row, widths)) for row in [header, *rows]]
+    lines.append(
+        "(per-episode means; intrusions are pedestrian-steps inside the zone; the second table says how the "
+        "episodes ended; tables in <run>/eval/)"
+    )
     return "\n".join(lines)
 
 
@@ -312,6 +316,28 @@ def cmd_report(args: argparse.Namespace) -> None:
     report = write_report([Path(run) for run in args.runs], out, command=args.command, video=not args.no_video)
     report["path"] = str(out / "report.md")
     _print(json_safe(report), args.json, _report_text)
+
+
+def _ablation_text(summary: dict[str, Any]) -> str:
+    lines = [f"wrote {summary['path']} ({summary['scene']})"]
+    for variant, info in summary["variants"].items():
+        m = info["metrics"]
+        success, collisions = m["success"], m["num_collisions"]["mean"]
+        lines.append(
+            f"  {variant}: success {success['mean']:.3f} ± {success['ci95']:.3f} over {info['seeds']} seeds, "
+            f"collision steps {collisions:.2f}"
+        )
+    return "\n".join(lines)
+
+
+def cmd_ablation(args: argparse.Namespace) -> None:
+    from distributed_irl.eval.ablation import write_ablation
+    from distributed_irl.runtime.run_dir import json_safe
+
+    out = Path(args.out)
+    summary = write_ablation([Path(run) for run in args.runs], out, args.scene)
+    summary["path"] = str(out / "ablation.md")
+    _print(json_safe(summary), args.json, _ablation_text)
 
 
 # --------------------------------------------------------------------------- sweep
@@ -405,6 +431,15 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--no-video", action="store_true", help="skip the episode video")
     report.add_argument("--json", action="store_true", help="print the report's numbers as JSON")
     report.set_defaults(func=cmd_report)
+
+    ablation = commands.add_parser(
+        "ablation", help="variants of a method side by side over their seeds (runs named <variant>-s<seed>)"
+    )
+    ablation.add_argument("--runs", nargs="+", required=True, metavar="RUN_DIR", help="evaluated run directories")
+    ablation.add_argument("--out", required=True, help="output folder (ablation.md, ablation.json, success.png)")
+    ablation.add_argument("--scene", default="students003", help="the evaluated scene to compare on")
+    ablation.add_argument("--json", action="store_true", help="print the table's numbers as JSON")
+    ablation.set_defaults(func=cmd_ablation)
 
     sweep = commands.add_parser("sweep", help="hyperparameter search on Ray Tune over the training function")
     sweep.add_argument("--config", required=True, help="sweep file (see configs/sweeps/)")

@@ -202,8 +202,10 @@ class SACConfig:
     """Hidden layers of the policy and of each Q network (ReLU)."""
     lr: float = 3e-4
     """AdamW learning rate of policy, critics and temperature."""
-    lr_decay: float = 0.9999
-    """ExponentialLR factor applied after every update."""
+    lr_decay: float = 1.0
+    """ExponentialLR factor applied after every update. 1: no decay. The paper's 0.9999 read per update
+    (configs/replayirl_literal.yaml) leaves 3 % of the lr after 3.5e4 updates and 1e-9 by 1.3e5, so
+    SAC stops learning a third of the way through the paper's budget (docs/results/ablations/)."""
     weight_decay: float = 1e-4
     """AdamW decoupled weight decay (not applied to the temperature)."""
     batch_size: int = 512
@@ -243,8 +245,8 @@ class IRLConfig:
     """Reward head: unbounded as in the paper, or tanh as in det-MEDIRL."""
     lr: float = 1e-4
     """AdamW learning rate of the reward net."""
-    lr_decay: float = 0.9999
-    """ExponentialLR factor applied after every reward update."""
+    lr_decay: float = 1.0
+    """ExponentialLR factor applied after every reward update (1: none; the paper's 0.9999 in the literal preset)."""
     weight_decay: float = 1e-4
     """AdamW decoupled weight decay."""
     num_expert_episodes: int = 16
@@ -253,10 +255,19 @@ class IRLConfig:
     """n_B: agent episodes per reward update (from the replay for ReplayIRL, fresh roll-outs for det-MEDIRL)."""
     sigma_t: float = 0.089
     """sigma_T of the expert density 1/(sigma_T sqrt(2 pi)) per action dimension (0.089: SAC's target entropy)."""
-    gamma: float = 0.99
-    """The gamma of gamma^t in the reward objective."""
+    gamma: float = 1.0
+    """The gamma of gamma^t in the reward objective. The paper's 0.99 (literal preset) gives the steps after
+    t = 500 of an expert episode (mean 515 steps) less than 1 % of the first step's weight."""
     discount: Literal["logit", "likelihood"] = "logit"
     """'logit': gamma^t R(s_t) inside the logit (the paper); 'likelihood': gamma^t weighs each step's log-likelihood."""
+    density: Literal["current", "behaviour", "none"] = "none"
+    """The log pi(a_t|s_t) in a replay step's logit: the current policy's (the paper, AIRL), the behaviour
+    policy's recorded when it acted (the density importance sampling drew from), or none (a state-only
+    discriminator, logit R; the expert's constant density is then dropped too)."""
+    absorbing: bool = True
+    """Absorbing states at the goal (Kostrikov et al. 2019, DAC): the reward learns R(absorbing), and a goal
+    transition's SAC reward adds gamma / (1 - gamma) * R(absorbing), so a learned reward of either sign no
+    longer biases the agent toward or away from ending its episode."""
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "irl.hidden_sizes", "needs positive sizes")
@@ -393,6 +404,11 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         _check_scene_names(self)
+        _check(
+            not (self.irl.absorbing and self.train.algo == "det_medirl"),
+            "irl.absorbing",
+            "only ReplayIRL learns the absorbing state's reward; set it false for train.algo=det_medirl",
+        )
 
 
 # --------------------------------------------------------------------------- loading

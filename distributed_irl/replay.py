@@ -41,6 +41,7 @@ class EpisodeReplay:
             "step": np.zeros(capacity, np.int64),
             "episode_id": np.full(capacity, -1, np.int64),
             "policy_version": np.zeros(capacity, np.int64),
+            "behaviour_log_prob": np.zeros(capacity, np.float32),
         }
         self._cursor = 0
         self.num_added = 0
@@ -123,6 +124,8 @@ class EpisodeReplay:
             step=self._data["step"][flat],
             episode=np.repeat(np.arange(num_episodes), [len(s) for s in slots]),
             num_episodes=num_episodes,
+            behaviour_log_prob=self._data["behaviour_log_prob"][flat],
+            terminated=self._data["terminated"][[s[-1] for s in slots]],
         )
 
     # ----------------------------------------------------------------------- snapshot

@@ -30,6 +30,9 @@ class TransitionBatch(NamedTuple):
     """(B,) int64 id of the episode the transition belongs to."""
     policy_version: Any
     """(B,) int64 version of the policy weights that chose the action."""
+    behaviour_log_prob: Any
+    """(B,) float32 log pi_b(a_t|s_t) under the policy that chose the action, recorded when it acted
+    (the uniform density -A log 2 for warm-up actions)."""
 
 
 class EpisodeBatch(NamedTuple):
@@ -48,6 +51,11 @@ class EpisodeBatch(NamedTuple):
     """(M,) int64 which of the E episodes the step belongs to."""
     num_episodes: int
     """E."""
+    behaviour_log_prob: Any
+    """(M,) float32 log-density of each action under the policy that chose it (0 where none was
+    recorded: experts and deterministic roll-outs)."""
+    terminated: Any
+    """(E,) bool: the episode ended at its goal (its last state is followed by the absorbing state)."""
 
 
 class Weights(NamedTuple):

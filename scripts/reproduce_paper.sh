@@ -3,10 +3,12 @@
 # trained on students001 for each seed, evaluated on every pedestrian of students003 and zara
 # (with the ground truth beside them), and the report of figures and tables.
 #
-#   scripts/reproduce_paper.sh --scale smoke|reduced|full [--seeds N] [--jobs J] [--out DIR] [--mode serial|local]
+#   scripts/reproduce_paper.sh --scale smoke|reduced|paper|full [--seeds N] [--jobs J] [--out DIR] [--mode serial|local]
 #
 # smoke: a few minutes (what the test runs); reduced: about an hour on 2 cores (the same SAC-update
-# budget, 1e4, for the three methods); full: the paper's budgets (configs/*.yaml as they are).
+# budget, 1e4, for the three methods); paper: ReplayIRL alone at the paper's budget (1.3e5
+# iterations, about an hour per seed on 2 cores); full: the paper's budgets for all three methods
+# (configs/*.yaml as they are; days on a laptop).
 # Runs go to DIR/runs/<algo>-s<seed>, logs to DIR/logs, the report to DIR/report. Running the
 # command again continues: finished runs are resumed to their (met) budget, which costs seconds.
 set -euo pipefail
@@ -16,7 +18,7 @@ seeds=5
 jobs=$(nproc 2>/dev/null || echo 2)
 out=""
 mode=serial
-usage="usage: $0 --scale smoke|reduced|full [--seeds N] [--jobs J] [--out DIR] [--mode serial|local]"
+usage="usage: $0 --scale smoke|reduced|paper|full [--seeds N] [--jobs J] [--out DIR] [--mode serial|local]"
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --scale) scale="${2:?$usage}"; shift 2 ;;
@@ -38,6 +40,7 @@ cli="${DISTRIBUTED_IRL:-$repo/.venv/bin/distributed-irl}"
 
 # Per-method overrides of configs/<algo>.yaml for each scale.
 common=()
+methods=(replay_irl det_medirl sac_handcrafted)
 case "$scale" in
     smoke)
         common=("sac.hidden_sizes=[64, 64]" sac.batch_size=64 "irl.hidden_sizes=[32, 32]" env.max_steps=200
@@ -51,10 +54,14 @@ case "$scale" in
         det_medirl=(train.iterations=20 train.log_every=1 train.checkpoint_every=20)
         sac_handcrafted=(train.iterations=10000 train.log_every=50 train.checkpoint_every=10000)
         ;;
+    paper)
+        methods=(replay_irl)
+        replay_irl=()
+        ;;
     full)
         replay_irl=() det_medirl=() sac_handcrafted=()
         ;;
-    *) echo "$0: error: --scale must be smoke, reduced or full; $usage" >&2; exit 2 ;;
+    *) echo "$0: error: --scale must be smoke, reduced, paper or full; $usage" >&2; exit 2 ;;
 esac
 out="${out:-$repo/reproduce/$scale}"
 mkdir -p "$out/runs" "$out/logs"
@@ -62,7 +69,7 @@ out="$(cd "$out" && pwd)"
 cd "$repo"  # the configs name data/ucy and data/cache relative to the repository
 declare -A preset=([replay_irl]=replayirl [det_medirl]=det_medirl [sac_handcrafted]=sac)
 
-echo "reproduce ($scale): 3 methods x $seeds seeds, $jobs at a time, in $out"
+echo "reproduce ($scale): ${#methods[@]} methods x $seeds seeds, $jobs at a time, in $out"
 "$cli" data prepare --scenes students001 students003 zara --json > "$out/logs/data.json"
 "$cli" data demos --scene students001 --json > "$out/logs/demos.json"
 
@@ -70,7 +77,7 @@ echo "reproduce ($scale): 3 methods x $seeds seeds, $jobs at a time, in $out"
 jobfile="$out/logs/jobs.txt"
 : > "$jobfile"
 runs=()
-for algo in replay_irl det_medirl sac_handcrafted; do
+for algo in "${methods[@]}"; do
     for ((seed = 0; seed < seeds; seed++)); do
         name="$algo-s$seed"
         runs+=("$out/runs/$name")

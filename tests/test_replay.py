@@ -21,6 +21,7 @@ def chunk(episode_ids: list[int], steps: list[int], ends: list[bool], obs_value:
         step=np.array(steps),
         episode_id=np.array(episode_ids),
         policy_version=np.zeros(n, np.int64),
+        behaviour_log_prob=-np.arange(n, dtype=np.float32) / 4,
     )
 
 
@@ -35,6 +36,22 @@ def test_interleaved_episodes_complete_in_order() -> None:
         steps = batch.step[batch.episode == e]
         np.testing.assert_array_equal(steps, np.arange(len(steps)))  # whole episodes, in order
         assert len(steps) in (3, 4)
+
+
+def test_episodes_carry_their_behaviour_log_prob_and_how_they_ended() -> None:
+    replay = EpisodeReplay(100, 3, 2)
+    # Episode 0 reaches its goal (terminated); episode 1 is cut (truncated).
+    batch = chunk([0, 1, 0, 1, 0], [0, 0, 1, 1, 2], [False, False, False, False, True])
+    replay.add(batch._replace(truncated=np.array([False, False, False, True, False])))
+    assert replay.num_complete_episodes == 2
+    sampled = replay.sample_episodes(40, np.random.default_rng(0))
+    for e in range(sampled.num_episodes):
+        rows = sampled.episode == e
+        first_obs = sampled.obs[rows][0, 0]  # obs rows are offset by their chunk index
+        episode_id = 0 if first_obs == 0 else 1
+        expected = [0, 2, 4] if episode_id == 0 else [1, 3]
+        np.testing.assert_array_equal(sampled.behaviour_log_prob[rows], -np.array(expected, np.float32) / 4)
+        assert sampled.terminated[e] == (episode_id == 0)
 
 
 def test_ring_wraps_and_forgets_broken_episodes() -> None:
@@ -82,6 +99,8 @@ def test_snapshot_round_trip_is_exact(tmp_path: Path) -> None:
         x = replay.sample_episodes(4, np.random.default_rng(rng_seed))
         y = restored.sample_episodes(4, np.random.default_rng(rng_seed))
         np.testing.assert_array_equal(x.obs, y.obs)
+        np.testing.assert_array_equal(x.behaviour_log_prob, y.behaviour_log_prob)
+        np.testing.assert_array_equal(x.terminated, y.terminated)
         np.testing.assert_array_equal(
             replay.sample(9, np.random.default_rng(rng_seed)).obs,
             restored.sample(9, np.random.default_rng(rng_seed)).obs,

@@ -38,6 +38,8 @@ class SACLearner:
             self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output) if irl_cfg is not None else None
         if self.reward_net is not None:
             self.reward_net.requires_grad_(False)
+        self.absorbing = irl_cfg is not None and irl_cfg.absorbing
+        self.gamma = sac_cfg.gamma
         self.reward_version = -1
 
     @property
@@ -52,7 +54,8 @@ class SACLearner:
     def relabel(self, batch: TransitionBatch) -> TransitionBatch:
         if self.reward_net is None:
             return batch
-        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs))
+        terminated = batch.terminated if self.absorbing else None
+        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs, terminated, self.gamma))
 
     def update(self, batch: TransitionBatch) -> dict[str, float]:
         """Relabel with the current reward weights, then one SAC update."""

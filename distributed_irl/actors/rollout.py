@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -19,6 +20,8 @@ from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.types import Chunk, EpisodeStats, TransitionBatch, Weights
 
 ACTION_DIM = 2
+UNIFORM_LOG_DENSITY = -ACTION_DIM * math.log(2.0)
+"""log-density of a uniform action on [-1, 1]^A (the warm-up actions)."""
 _COUNTER_BITS = 31
 _INCARNATION_BITS = 20
 """Episode ids are (worker index, incarnation, counter) in bits 51+, 31-50 and 0-30. The incarnation is
@@ -70,12 +73,14 @@ class RolloutWorker:
             load_numpy_state_dict(self.policy, weights.arrays)
             self.policy_version = weights.version
 
-    def act(self, obs: np.ndarray, random: bool) -> np.ndarray:
+    def act(self, obs: np.ndarray, random: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Actions and their log-density under the policy that chose them (uniform: -A log 2)."""
         if random or self.policy_version < 0:
-            return self.action_rng.uniform(-1.0, 1.0, size=(len(obs), ACTION_DIM)).astype(np.float32)
+            action = self.action_rng.uniform(-1.0, 1.0, size=(len(obs), ACTION_DIM)).astype(np.float32)
+            return action, np.full(len(obs), UNIFORM_LOG_DENSITY, np.float32)
         with torch.no_grad():
-            action, _ = self.policy.sample(torch.as_tensor(obs), self.noise)
-        return action.numpy()
+            action, log_prob = self.policy.sample(torch.as_tensor(obs), self.noise)
+        return action.numpy(), log_prob.numpy()
 
     def collect(self, num_steps: int, random: bool = False, weights: Weights | None = None) -> Chunk:
         """Take `num_steps` steps of every env; uniform-random actions if `random` (warm-up).
@@ -90,7 +95,7 @@ class RolloutWorker:
         finished: list[EpisodeStats] = []
         num_envs = self.env.num_envs
         for _ in range(num_steps):
-            action = self.act(self.obs, random)
+            action, log_prob = self.act(self.obs, random)
             assert self.env.state is not None
             step_index = self.env.state.step.copy()
             next_obs, reward, terminated, truncated, info = self.env.step(action)
@@ -107,6 +112,7 @@ class RolloutWorker:
                     step=step_index,
                     episode_id=self.episode_ids.copy(),
                     policy_version=np.full(num_envs, self.policy_version, dtype=np.int64),
+                    behaviour_log_prob=log_prob,
                 )
             )
             self.episode_return += reward

@@ -24,10 +24,35 @@ import torch
 from distributed_irl.types import EpisodeBatch
 
 
-def relabel_rewards(reward_net: torch.nn.Module, next_obs: np.ndarray | torch.Tensor) -> np.ndarray:
-    """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient)."""
+def absorbing_state(obs_dim: int) -> torch.Tensor:
+    """(1, F) the absorbing state that follows a goal (Kostrikov et al. 2019, DAC), as all-zero features.
+
+    Every real risk-feature vector has exactly one 1 in each one-hot block, so the zero vector is
+    distinct from every state the env can produce and needs no extra input dimension.
+    """
+    return torch.zeros(1, obs_dim)
+
+
+def relabel_rewards(
+    reward_net: torch.nn.Module,
+    next_obs: np.ndarray | torch.Tensor,
+    terminated: np.ndarray | torch.Tensor | None = None,
+    gamma: float = 0.0,
+) -> np.ndarray:
+    """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient).
+
+    With `terminated` given (absorbing states on), a goal transition also gets
+    gamma / (1 - gamma) * R_theta(absorbing): the discounted value of staying in the absorbing
+    state for ever, so that the TD target, which does not bootstrap past the goal, still sees it.
+    """
     with torch.no_grad():
-        return reward_net(torch.tensor(next_obs, dtype=torch.float32)).numpy()  # a copy: Ray's arrays are read-only
+        obs = torch.tensor(next_obs, dtype=torch.float32)  # a copy: Ray's arrays are read-only
+        reward = reward_net(obs)
+        if terminated is not None:
+            done = torch.as_tensor(np.asarray(terminated), dtype=torch.bool)
+            absorbing = reward_net(absorbing_state(obs.shape[1]))[0]
+            reward = reward + done.to(reward.dtype) * (gamma / (1.0 - gamma)) * absorbing
+        return reward.numpy()
 
 
 def unique_rows(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,6 +84,20 @@ def _discount(step: torch.Tensor, gamma: float) -> torch.Tensor:
     return torch.pow(torch.as_tensor(gamma, dtype=torch.float32), step.to(torch.float32))
 
 
+def _with_absorbing(
+    reward: torch.Tensor, log_density: torch.Tensor, batch: EpisodeBatch, absorbing_reward: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each group's per-step rewards, log-densities and times, with one absorbing step after every
+    episode that reached its goal (at time T, its length; no action there, so no density term)."""
+    if absorbing_reward is None:
+        return reward, log_density, batch.step
+    length = torch.bincount(batch.episode, minlength=batch.num_episodes)
+    ends = length[batch.terminated]
+    reward = torch.cat([reward, absorbing_reward.expand(len(ends))])
+    log_density = torch.cat([log_density, torch.zeros(len(ends))])
+    return reward, log_density, torch.cat([batch.step, ends])
+
+
 def replay_irl_loss(
     expert_reward: torch.Tensor,
     expert: EpisodeBatch,
@@ -68,39 +107,45 @@ def replay_irl_loss(
     log_expert_density: float,
     gamma: float,
     discount: Literal["logit", "likelihood"] = "logit",
+    absorbing_reward: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """Discriminator BCE whose minimum maximises the paper's L_obs - L_IS.
 
     Args:
         expert_reward: (M_E,) R_theta(s_t) on the expert steps of `expert` (tensors of steps/episodes).
         agent_reward: (M_B,) R_theta(s_t) on the replay steps of `agent`.
-        agent_log_prob: (M_B,) log pi(a_t|s_t) of the stored actions under the current policy (no grad).
-        log_expert_density: log pi_E of an expert step.
+        agent_log_prob: (M_B,) the density term of the replay steps' logits, log pi(a_t|s_t) (no
+            grad): under the current policy (the paper), under the behaviour policy that chose the
+            action (`irl.density=behaviour`), or zeros (`irl.density=none`, a state-only discriminator).
+        log_expert_density: log pi_E of an expert step (0 with `irl.density=none`).
         gamma: discount of gamma^t.
         discount: "logit" puts gamma^t on R inside the logit (paper); "likelihood" weighs each
             step's log-likelihood by gamma^t (the discounted AIRL likelihood).
+        absorbing_reward: () R_theta(absorbing state), or None without absorbing states. Given, every
+            episode whose `terminated` is set gets one more step, the absorbing state, at t = T.
 
     Returns:
         loss = mean_E sum_t softplus(-logit_t) + mean_B sum_t softplus(logit_t), with
         softplus(x) = logaddexp(0, x), and metrics.
     """
-    expert_discount = _discount(expert.step, gamma)
-    agent_discount = _discount(agent.step, gamma)
+    expert_density = torch.full_like(expert_reward, log_expert_density)
+    expert_reward, expert_density, expert_step = _with_absorbing(
+        expert_reward, expert_density, expert, absorbing_reward
+    )
+    agent_reward, agent_density, agent_step = _with_absorbing(agent_reward, agent_log_prob, agent, absorbing_reward)
+    expert_discount = _discount(expert_step, gamma)
+    agent_discount = _discount(agent_step, gamma)
     if discount == "logit":
-        expert_logit = expert_discount * expert_reward - log_expert_density
-        agent_logit = agent_discount * agent_reward - agent_log_prob
-        expert_weight = agent_weight = None
+        expert_logit = expert_discount * expert_reward - expert_density
+        agent_logit = agent_discount * agent_reward - agent_density
     else:
-        expert_logit = expert_reward - log_expert_density
-        agent_logit = agent_reward - agent_log_prob
-        expert_weight, agent_weight = expert_discount, agent_discount
-    zero_e = torch.zeros_like(expert_logit)
-    zero_b = torch.zeros_like(agent_logit)
-    expert_nll = torch.logaddexp(zero_e, -expert_logit)  # -log D_t
-    agent_nll = torch.logaddexp(zero_b, agent_logit)  # -log(1 - D_t)
-    if expert_weight is not None and agent_weight is not None:
-        expert_nll = expert_weight * expert_nll
-        agent_nll = agent_weight * agent_nll
+        expert_logit = expert_reward - expert_density
+        agent_logit = agent_reward - agent_density
+    expert_nll = torch.logaddexp(torch.zeros_like(expert_logit), -expert_logit)  # -log D_t
+    agent_nll = torch.logaddexp(torch.zeros_like(agent_logit), agent_logit)  # -log(1 - D_t)
+    if discount == "likelihood":
+        expert_nll = expert_discount * expert_nll
+        agent_nll = agent_discount * agent_nll
     # Sum over each episode's steps, then average within each group, then add the groups.
     loss = expert_nll.sum() / expert.num_episodes + agent_nll.sum() / agent.num_episodes
     with torch.no_grad():
@@ -108,9 +153,15 @@ def replay_irl_loss(
             "reward_loss": float(loss),
             "reward_expert_mean": float(expert_reward.mean()),
             "reward_agent_mean": float(agent_reward.mean()),
+            "reward_std": float(torch.cat([expert_reward, agent_reward]).std()),
             "discriminator_expert": float(torch.sigmoid(expert_logit).mean()),
             "discriminator_agent": float(torch.sigmoid(agent_logit).mean()),
+            # The fraction of each group's steps the discriminator classifies right (logit > 0: expert).
+            "discriminator_expert_accuracy": float((expert_logit > 0).float().mean()),
+            "discriminator_agent_accuracy": float((agent_logit < 0).float().mean()),
         }
+        if absorbing_reward is not None:
+            metrics["reward_absorbing"] = float(absorbing_reward)
     return loss, metrics
 
 

@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from distributed_irl.algos.replay_irl import (
+    absorbing_state,
     det_medirl_loss,
     expert_log_density,
     feature_rmse,
-    relabel_rewards,
     replay_irl_loss,
     unique_rows,
 )
@@ -32,6 +32,8 @@ def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
         step=torch.tensor(np.asarray(batch.step), dtype=torch.int64),
         episode=torch.tensor(np.asarray(batch.episode), dtype=torch.int64),
         num_episodes=int(batch.num_episodes),
+        behaviour_log_prob=torch.tensor(np.asarray(batch.behaviour_log_prob), dtype=torch.float32),
+        terminated=torch.tensor(np.asarray(batch.terminated), dtype=torch.bool),
     )
 
 
@@ -43,14 +45,11 @@ class RewardModel:
         with torch.random.fork_rng():
             torch.manual_seed(seed)
             self.net = RewardNet(obs_dim, cfg.hidden_sizes, cfg.output)
-        self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.lr_decay)
-        self.log_expert_density = expert_log_density(cfg.sigma_t, action_dim)
+        self.log_expert_density = 0.0 if cfg.density == "none" else expert_log_density(cfg.sigma_t, action_dim)
+        self.obs_dim = obs_dim
         self.num_updates = 0
-
-    def relabel(self, next_obs: np.ndarray | torch.Tensor) -> np.ndarray:
-        """(B,) float32 rewards R_theta(s_{t+1}) with the current weights."""
-        return relabel_rewards(self.net, next_obs)
 
     def _step(self, loss: torch.Tensor) -> float:
         self.optimizer.zero_grad(set_to_none=True)
@@ -81,20 +80,30 @@ class RewardModel:
         expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
         expert_reward, agent_reward, states, agent_index = self._rewards(expert, agent)
         with torch.no_grad():
-            agent_log_prob = policy.log_prob(states, agent_t.action, obs_index=agent_index)
+            current_log_prob = policy.log_prob(states, agent_t.action, obs_index=agent_index)
+        density = {
+            "current": current_log_prob,
+            "behaviour": agent_t.behaviour_log_prob,
+            "none": torch.zeros_like(current_log_prob),
+        }[self.cfg.density]
+        absorbing = self.net(absorbing_state(self.obs_dim))[0] if self.cfg.absorbing else None
         loss, metrics = replay_irl_loss(
             expert_reward,
             expert_t,
             agent_reward,
             agent_t,
-            agent_log_prob,
+            density,
             self.log_expert_density,
             self.cfg.gamma,
             self.cfg.discount,
+            absorbing,
         )
         metrics["reward_lr"] = self._step(loss)
         metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
-        metrics["agent_log_prob_mean"] = float(agent_log_prob.mean())
+        # log pi of the replayed actions under the current policy and under the one that chose them:
+        # their gap is how far the replay is off-policy.
+        metrics["agent_log_prob_mean"] = float(current_log_prob.mean())
+        metrics["agent_behaviour_log_prob_mean"] = float(agent_t.behaviour_log_prob.mean())
         return metrics
 
     def update_det_medirl(self, expert: EpisodeBatch, agent: EpisodeBatch) -> dict[str, float]:

@@ -37,6 +37,8 @@ class ExpertDemos:
     """(E+1,) int64: episode e is rows episode_offsets[e]:episode_offsets[e+1]; t restarts at 0."""
     pedestrians: np.ndarray
     """(E,) int64 the scene pedestrian index of each episode."""
+    reached_goal: np.ndarray
+    """(E,) bool: the whole track fits the env's episode cap, so the episode ends at its goal."""
 
     @property
     def num_episodes(self) -> int:
@@ -65,6 +67,8 @@ class ExpertDemos:
             step=step.astype(np.int64),
             episode=episode,
             num_episodes=num_episodes,
+            behaviour_log_prob=np.zeros(len(obs), np.float32),
+            terminated=self.reached_goal[picks],
         )
 
     def time_steps(self) -> np.ndarray:
@@ -111,6 +115,7 @@ def compute_demos(core: CrowdCore, max_steps: int) -> ExpertDemos:
         features=features,
         episode_offsets=np.concatenate([[0], np.cumsum(lengths)]),
         pedestrians=np.arange(core.scene.num_pedestrians, dtype=np.int64),
+        reached_goal=lengths <= max_steps,
     )
 
 
@@ -143,9 +148,11 @@ def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cf
     width = table.schema.field("features").type.list_size
     features = table.column("features").combine_chunks().flatten().to_numpy().reshape(-1, width).astype(np.float32)
     starts = np.flatnonzero(table.column("t").to_numpy() == 0)
+    offsets = np.concatenate([starts, [len(features)]]).astype(np.int64)
     return ExpertDemos(
         scene=scene,
         features=features,
-        episode_offsets=np.concatenate([starts, [len(features)]]).astype(np.int64),
+        episode_offsets=offsets,
         pedestrians=pedestrian[starts],
+        reached_goal=np.diff(offsets) <= env_cfg.max_steps,  # a track cut at the cap has max_steps + 1 states
     )

@@ -10,6 +10,10 @@ import numpy as np
 from distributed_irl.envs.dynamics import CrowdCore, CrowdState
 from distributed_irl.types import EpisodeBatch
 
+OUTCOMES = ("success", "goal_with_collision", "time_limit", "data_end")
+"""How an episode ends: at the goal with no collision (the paper's success), at the goal after a
+collision, cut by the env's step limit, or cut because the scene's data ended."""
+
 
 def select(state: CrowdState, index: np.ndarray) -> CrowdState:
     """The episodes of `state` at `index` (a sub-batch)."""
@@ -48,6 +52,10 @@ class Rollouts:
     """(E,) int64 steps in collision."""
     length: np.ndarray
     """(E,) int64 steps until the episode ended."""
+    time_limit: np.ndarray
+    """(E,) bool: cut by the env's step limit (not at the goal, not at the end of the scene's data)."""
+    closest_goal_distance: np.ndarray
+    """(E,) float64 metres: the closest the agent came to its goal."""
     trace: StepTrace
     """The outcome of every step, aligned with the rows of `episodes`."""
 
@@ -55,6 +63,15 @@ class Rollouts:
     def success(self) -> np.ndarray:
         """(E,) bool: goal reached without a collision (the paper's success)."""
         return self.terminated & (self.num_collisions == 0)
+
+    @property
+    def outcome(self) -> np.ndarray:
+        """(E,) why each episode ended as it did: one of `OUTCOMES`."""
+        return np.select(
+            [self.success, self.terminated, self.time_limit],
+            ["success", "goal_with_collision", "time_limit"],
+            "data_end",
+        )
 
 
 def run_episodes(
@@ -74,8 +91,10 @@ def run_episodes(
     obs_chunks, action_chunks, episode_chunks, step_chunks = [], [], [], []
     trace_chunks: list[tuple[np.ndarray, ...]] = []
     terminated = np.zeros(num, bool)
+    time_limit = np.zeros(num, bool)
     collisions = np.zeros(num, np.int64)
     length = np.zeros(num, np.int64)
+    closest = obs.goal_distance.copy()
     while len(alive):
         action = np.asarray(act(features, state), dtype=np.float32)
         obs_chunks.append(features)
@@ -84,10 +103,12 @@ def run_episodes(
         step_chunks.append(state.step.copy())
         state, obs = core.step(state, action)
         trace_chunks.append((state.pos, obs.ground_truth_pos, obs.nearest_distance, obs.num_intimate, obs.num_personal))
+        closest[alive] = np.minimum(closest[alive], obs.goal_distance)
         done = obs.terminated | obs.truncated
         if np.any(done):
             ended = alive[done]
             terminated[ended] = obs.terminated[done]
+            time_limit[ended] = obs.truncated[done] & (state.step[done] >= core.env_cfg.max_steps)
             collisions[ended] = state.num_collisions[done]
             length[ended] = state.step[done]
             keep = np.flatnonzero(~done)
@@ -102,6 +123,8 @@ def run_episodes(
         step=np.concatenate(step_chunks)[order],
         episode=episode[order],
         num_episodes=num,
+        behaviour_log_prob=np.zeros(len(order), np.float32),
+        terminated=terminated.copy(),
     )
     trace = StepTrace(*(np.concatenate(field)[order] for field in zip(*trace_chunks, strict=True)))
-    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length, trace)
+    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length, time_limit, closest, trace)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from distributed_irl.envs.rollouts import Rollouts
+from distributed_irl.envs.rollouts import OUTCOMES, Rollouts
 
 DRIFT_HORIZON_S = 10.0
 """Drift is reported at every step of the first this many seconds."""
@@ -27,8 +27,11 @@ SCALAR_METRICS = (
     "time_to_goal_s",
     "path_length_m",
     "min_distance_m",
+    "closest_goal_distance_m",
+    *(f"outcome_{outcome}" for outcome in OUTCOMES),
 )
-"""The per-episode numbers that `aggregate` summarises (time to goal over the episodes that reached it)."""
+"""The per-episode numbers that `aggregate` summarises (time to goal over the episodes that reached it;
+`outcome_<name>` is the fraction of episodes that ended that way, from the `outcome` column)."""
 METRIC_COLUMNS = (
     ("success", "success", "{:.3f}"),
     ("intimate_intrusions", "intimate", "{:.1f}"),
@@ -40,6 +43,14 @@ METRIC_COLUMNS = (
     ("num_collisions", "collision steps", "{:.2f}"),
 )
 """(metric, column label, format) of the tables that `evaluate` prints and `report` writes."""
+OUTCOME_COLUMNS = (
+    ("outcome_success", "success", "{:.3f}"),
+    ("outcome_goal_with_collision", "goal after a collision", "{:.3f}"),
+    ("outcome_time_limit", "time limit", "{:.3f}"),
+    ("outcome_data_end", "data end", "{:.3f}"),
+    ("closest_goal_distance_m", "closest to goal (m)", "{:.2f}"),
+)
+"""(metric, label, format) of the failure breakdown: how the episodes ended, and how close they got."""
 
 
 def drift_steps(dt: float) -> int:
@@ -56,7 +67,8 @@ def episode_metrics(rollouts: Rollouts, start_pos: np.ndarray, dt: float) -> dic
     Columns: pedestrian, success, reached_goal, num_collisions, intimate_intrusions and
     personal_intrusions (sums over steps of the pedestrians inside each zone after the step),
     drift_m ((E, H) metres at steps 1..H of the first 10 s, NaN after the episode ended),
-    drift_mean_m (mean of drift_m over the steps that exist), time_to_goal_s (NaN if the goal was
+    drift_mean_m (mean of drift_m over the steps that exist), outcome (one of `OUTCOMES`),
+    closest_goal_distance_m (the closest the agent came to its goal), time_to_goal_s (NaN if the goal was
     not reached), path_length_m, min_distance_m (NaN if nobody was ever present), episode_steps.
     """
     trace = rollouts.trace
@@ -88,6 +100,8 @@ def episode_metrics(rollouts: Rollouts, start_pos: np.ndarray, dt: float) -> dic
         "pedestrian": rollouts.pedestrians.astype(np.int64),
         "success": rollouts.success,
         "reached_goal": rollouts.terminated,
+        "outcome": rollouts.outcome,
+        "closest_goal_distance_m": rollouts.closest_goal_distance,
         "num_collisions": rollouts.num_collisions.astype(np.int64),
         "intimate_intrusions": per_episode_sum(trace.num_intimate).astype(np.int64),
         "personal_intrusions": per_episode_sum(trace.num_personal).astype(np.int64),
@@ -120,7 +134,10 @@ def seed_means(rows: dict[str, np.ndarray], keys: tuple[str, ...] = SCALAR_METRI
     """Each metric's mean over the episodes of one seed (NaN-aware: time to goal counts reached goals)."""
     out: dict[str, float] = {}
     for key in keys:
-        values = np.asarray(rows[key], dtype=np.float64)
+        if key.startswith("outcome_"):
+            values = (np.asarray(rows["outcome"]) == key.removeprefix("outcome_")).astype(np.float64)
+        else:
+            values = np.asarray(rows[key], dtype=np.float64)
         out[key] = float(np.nanmean(values)) if np.any(~np.isnan(values)) else float("nan")
     return out
 

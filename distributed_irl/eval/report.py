@@ -24,6 +24,7 @@ from distributed_irl.envs.render import SceneRenderer, write_video
 from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table
 from distributed_irl.eval.metrics import (
     METRIC_COLUMNS,
+    OUTCOME_COLUMNS,
     SCALAR_METRICS,
     aggregate,
     curve_band,
@@ -69,7 +70,8 @@ def _rows(run: _Run, method: str, scene: str) -> Any:
 
 
 def _columns(frame: Any) -> dict[str, np.ndarray]:
-    return {key: frame[key].to_numpy(dtype=np.float64) for key in SCALAR_METRICS}
+    numeric = [key for key in SCALAR_METRICS if not key.startswith("outcome_")]
+    return {"outcome": frame["outcome"].to_numpy(), **{key: frame[key].to_numpy(dtype=np.float64) for key in numeric}}
 
 
 def _drift_curve(frame: Any) -> np.ndarray:
@@ -373,12 +375,18 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
     ]
     for scene, methods in report["summary"].items():
         lines += [f"## {scene}", ""]
-        lines.append("| method | episodes | " + " | ".join(name for _, name, _ in METRIC_COLUMNS) + " |")
-        lines.append("|---" * (len(METRIC_COLUMNS) + 2) + "|")
-        for method, info in methods.items():
-            cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in METRIC_COLUMNS]
-            lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
-        lines.append("")
+        for columns in (METRIC_COLUMNS, OUTCOME_COLUMNS):
+            if columns is OUTCOME_COLUMNS:
+                lines += [
+                    "How the episodes ended (fractions of the episodes), and the closest approach to the goal:",
+                    "",
+                ]
+            lines.append("| method | episodes | " + " | ".join(name for _, name, _ in columns) + " |")
+            lines.append("|---" * (len(columns) + 2) + "|")
+            for method, info in methods.items():
+                cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in columns]
+                lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
+            lines.append("")
     lines += ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
     for claim in report["claims"]:
         values = ", ".join(f"{v:.3g}" for v in claim["values"].values())

@@ -3,22 +3,26 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from distributed_irl.algos.replay_irl import (
+    absorbing_state,
     det_medirl_loss,
     expert_log_density,
     feature_rmse,
+    relabel_rewards,
     replay_irl_loss,
     unique_rows,
 )
 from distributed_irl.algos.reward_model import RewardModel
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.reward import RewardNet
 from distributed_irl.types import EpisodeBatch
 
 
-def episodes(lengths: list[int], obs: torch.Tensor | None = None) -> EpisodeBatch:
+def episodes(lengths: list[int], obs: torch.Tensor | None = None, terminated: list[bool] | None = None) -> EpisodeBatch:
     step = torch.cat([torch.arange(n) for n in lengths])
     episode = torch.cat([torch.full((n,), i) for i, n in enumerate(lengths)])
     total = int(sum(lengths))
@@ -28,6 +32,8 @@ def episodes(lengths: list[int], obs: torch.Tensor | None = None) -> EpisodeBatc
         step=step,
         episode=episode,
         num_episodes=len(lengths),
+        behaviour_log_prob=torch.zeros(total),
+        terminated=torch.tensor(terminated if terminated is not None else [False] * len(lengths)),
     )
 
 
@@ -72,6 +78,77 @@ def test_replay_irl_gradient_raises_expert_and_lowers_replay_rewards() -> None:
     assert torch.all(r_agent.grad > 0)  # and lowers it on replay states
     # Later steps carry less signal: gamma^t inside the logit.
     assert torch.all(r_expert.grad[1:].abs() < r_expert.grad[:-1].abs())
+
+
+def test_absorbing_state_adds_one_step_after_each_goal() -> None:
+    gamma, log_pe = 0.9, 1.2
+    # Expert: one episode of 2 steps that reached its goal, one of 1 step that did not.
+    expert = episodes([2, 1], terminated=[True, False])
+    agent = episodes([1, 2], terminated=[False, True])
+    r_expert, r_agent = torch.tensor([0.5, -1.0, 2.0]), torch.tensor([0.3, 0.1, -0.4])
+    log_pi = torch.tensor([-0.5, 0.2, 1.0])
+    absorbing = torch.tensor(0.7)
+    loss, metrics = replay_irl_loss(r_expert, expert, r_agent, agent, log_pi, log_pe, gamma, "logit", absorbing)
+    # The absorbing steps come at t = T (2 for the expert, 2 for the agent) with no density term.
+    e_logits = [0.5 - log_pe, gamma * -1.0 - log_pe, 2.0 - log_pe, gamma**2 * 0.7]
+    a_logits = [0.3 + 0.5, 0.1 - 0.2, gamma * -0.4 - 1.0, gamma**2 * 0.7]
+    expected = sum(softplus(-x) for x in e_logits) / 2 + sum(softplus(x) for x in a_logits) / 2
+    assert abs(float(loss) - expected) < 1e-6
+    assert metrics["reward_absorbing"] == pytest.approx(0.7)
+    # Without absorbing states, or with no episode at its goal, nothing is added.
+    plain, _ = replay_irl_loss(r_expert, episodes([2, 1]), r_agent, episodes([1, 2]), log_pi, log_pe, gamma)
+    none_ended, _ = replay_irl_loss(
+        r_expert, episodes([2, 1]), r_agent, episodes([1, 2]), log_pi, log_pe, gamma, "logit", absorbing
+    )
+    assert float(plain) == pytest.approx(float(none_ended))
+
+
+def test_absorbing_relabel_adds_the_discounted_absorbing_value_at_the_goal() -> None:
+    net = RewardNet(3, (4,))
+    next_obs = np.eye(3, dtype=np.float32)
+    terminated = np.array([False, True, False])
+    gamma = 0.99
+    with torch.no_grad():
+        plain = net(torch.as_tensor(next_obs)).numpy()
+        absorbing = float(net(absorbing_state(3))[0])
+    relabelled = relabel_rewards(net, next_obs, terminated, gamma)
+    np.testing.assert_allclose(relabelled, plain + terminated * gamma / (1 - gamma) * absorbing, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(relabel_rewards(net, next_obs), plain)
+
+
+@pytest.mark.parametrize("density", ["current", "behaviour", "none"])
+def test_each_density_option_ranks_an_expert_state_above_a_replay_state(density: str) -> None:
+    # Expert and replay episodes differ in feature 0 only; the replay's actions are near-deterministic
+    # (high behaviour density) and off-policy for the current policy (low current density).
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    cfg = IRLConfig(hidden_sizes=(16,), lr=3e-3, gamma=1.0, density=density)  # type: ignore[arg-type]
+    model = RewardModel(4, 2, cfg, seed=0)
+    policy = TanhGaussianPolicy(4, 2, (8,), -20.0, 2.0)
+    lengths = [10] * 8
+
+    def batch(preferred: float, log_prob: float) -> EpisodeBatch:
+        total = sum(lengths)
+        return EpisodeBatch(
+            obs=_one_hot_states(rng, total, preferred),
+            action=rng.uniform(-0.9, 0.9, size=(total, 2)).astype(np.float32),
+            step=np.concatenate([np.arange(n) for n in lengths]),
+            episode=np.repeat(np.arange(len(lengths)), lengths),
+            num_episodes=len(lengths),
+            behaviour_log_prob=np.full(total, log_prob, np.float32),
+            terminated=np.zeros(len(lengths), bool),
+        )
+
+    for _ in range(100):
+        metrics = model.update_replay_irl(batch(1.0, 0.0), batch(0.0, 2.0), policy)
+    expert_like = np.array([[1, 0, 1, 0]], np.float32)
+    replay_like = np.array([[0, 0, 1, 0]], np.float32)
+    assert relabel_rewards(model.net, expert_like)[0] > relabel_rewards(model.net, replay_like)[0]
+    if density != "current":  # the current policy's density of off-policy actions holds its logits back
+        assert metrics["discriminator_expert_accuracy"] > 0.5 and metrics["discriminator_agent_accuracy"] > 0.5
+    assert metrics["agent_behaviour_log_prob_mean"] == pytest.approx(2.0)
+    # The density term used: the expert constant is dropped along with the replay density.
+    assert model.log_expert_density == (0.0 if density == "none" else expert_log_density(cfg.sigma_t, 2))
 
 
 def test_groups_are_averaged_per_episode_not_over_the_union() -> None:
@@ -123,13 +200,15 @@ def test_reward_learner_ranks_the_expert_feature_higher() -> None:
             step=np.concatenate([np.arange(n) for n in lengths]),
             episode=np.repeat(np.arange(len(lengths)), lengths),
             num_episodes=len(lengths),
+            behaviour_log_prob=np.zeros(total, np.float32),
+            terminated=np.zeros(len(lengths), bool),
         )
 
     for _ in range(150):
         metrics = model.update_replay_irl(batch(0.9), batch(0.1), policy)
     on = np.array([[1, 0, 0, 0], [1, 1, 1, 1]], np.float32)
     off = np.array([[0, 0, 0, 0], [0, 1, 1, 1]], np.float32)
-    assert np.all(model.relabel(on) > model.relabel(off) + 0.5)
+    assert np.all(relabel_rewards(model.net, on) > relabel_rewards(model.net, off) + 0.5)
     assert metrics["discriminator_expert"] > metrics["discriminator_agent"]
     assert model.num_updates == 150
     lr = cfg.lr * cfg.lr_decay**150
@@ -149,14 +228,15 @@ def test_unique_rows_is_exact_for_binary_and_real_rows() -> None:
 
 def test_deduplicated_update_equals_the_plain_loss() -> None:
     rng = np.random.default_rng(2)
-    cfg = IRLConfig(hidden_sizes=(16,))
+    cfg = IRLConfig(hidden_sizes=(16,), density="current", absorbing=False)
     model = RewardModel(6, 2, cfg, seed=0)
     policy = TanhGaussianPolicy(6, 2, (8,), -20.0, 2.0)
 
     def batch(n: int) -> EpisodeBatch:
         obs = (rng.random((n, 6)) < 0.3).astype(np.float32)
+        action = rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32)
         return EpisodeBatch(
-            obs, rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32), np.arange(n), np.zeros(n, np.int64), 1
+            obs, action, np.arange(n), np.zeros(n, np.int64), 1, np.zeros(n, np.float32), np.zeros(1, bool)
         )
 
     expert, agent = batch(40), batch(30)

@@ -49,6 +49,7 @@ def _random_batch(rng: np.random.Generator, size: int, obs_dim: int, action_dim:
         step=zeros,
         episode_id=zeros,
         policy_version=zeros,
+        behaviour_log_prob=np.zeros(size, np.float32),
     )
 
 
@@ -168,6 +169,7 @@ def test_td_target_stops_bootstrapping_only_when_terminated() -> None:
         step=zeros,
         episode_id=zeros,
         policy_version=zeros,
+        behaviour_log_prob=torch.zeros(3),
     )
     y = td_target(q_target, policy, batch, gamma=0.9, alpha=0.0)
     torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 3.0, 2.0, -1.0 + 0.9 * 3.0]))
@@ -238,7 +240,7 @@ def test_alpha_loss_gradient_sign(log_prob: float, alpha_grows: bool) -> None:
 
 def test_to_tensor_batch_dtypes(rng: np.random.Generator) -> None:
     batch = to_tensor_batch(_random_batch(rng, 4, 3)._replace(reward=np.arange(4.0)))
-    assert [t.dtype for t in batch] == [torch.float32] * 4 + [torch.bool] * 2 + [torch.int64] * 3
+    assert [t.dtype for t in batch] == [torch.float32] * 4 + [torch.bool] * 2 + [torch.int64] * 3 + [torch.float32]
     assert batch.obs.shape == (4, 3) and batch.reward.tolist() == [0.0, 1.0, 2.0, 3.0]
     assert to_tensor_batch(batch).obs is batch.obs  # tensors of the right dtype pass through
 
@@ -256,7 +258,7 @@ def test_seed_fixes_initialisation_and_leaves_global_rng_alone() -> None:
 
 
 def test_update_metrics_and_lr_decay(rng: np.random.Generator) -> None:
-    cfg = dataclasses.replace(TINY, initial_alpha=0.2, target_entropy=-1.5)
+    cfg = dataclasses.replace(TINY, initial_alpha=0.2, target_entropy=-1.5, lr_decay=0.9999)
     sac = SAC(5, 2, cfg, seed=0)
     assert sac.alpha == pytest.approx(0.2) and sac.target_entropy == -1.5
     assert SAC(5, 3, TINY, seed=0).target_entropy == -3.0
@@ -360,7 +362,7 @@ def _train_point(seed: int, num_iterations: int = 350, num_envs: int = 8, num_ra
             terminated = np.zeros(cfg.batch_size, bool)
             sac.update(
                 TransitionBatch(
-                    obs[i], action[i], reward[i], next_obs[i], terminated, truncated[i], zeros, zeros, zeros
+                    obs[i], action[i], reward[i], next_obs[i], terminated, truncated[i], zeros, zeros, zeros, zeros
                 )
             )
     return sac

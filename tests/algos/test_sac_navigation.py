@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from distributed_irl.config import CleaningConfig, DataConfig, EnvConfig, SceneConfig, load_config
+from distributed_irl.config import DataConfig, EnvConfig, load_config
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
@@ -17,32 +17,9 @@ from distributed_irl.runtime.serial import SerialTrainer
 REPO = Path(__file__).resolve().parents[2]
 
 
-def write_empty_scene(root: Path, num_pedestrians: int = 12) -> DataConfig:
-    """Pedestrians walking 1.2 m straight, one at a time, so every episode's scene is empty."""
-    rng = np.random.default_rng(3)
-    lines = [f"{num_pedestrians} - the number of splines"]
-    for i in range(num_pedestrians):
-        start = rng.uniform(-100, 100, size=2)
-        angle = rng.uniform(-np.pi, np.pi)
-        end = start + 60.0 * np.array([np.cos(angle), np.sin(angle)])  # 60 px = 1.2 m at 0.02 m/px
-        first = 100 * i
-        lines += ["2 - Num of control points"]
-        lines += [f"{x:.6f} {y:.6f} {f} 0.0 - (2D point, m_id)" for (x, y), f in ((start, first), (end, first + 40))]
-    (root / "empty.vsp").write_text("\r\n".join(lines) + "\r\n")
-    # (row, col) -> metres with 0.02 m/px, the origin at the image centre, y up.
-    (root / "H.txt").write_text("0 0.02 -7.2\n-0.02 0 5.76\n0 0 1\n")
-    scene = SceneConfig(("empty.vsp",), "H.txt", "none.png", (-50.0, -50.0, 50.0, 50.0))
-    return DataConfig(
-        ucy_dir=str(root),
-        cache_dir=str(root / "cache"),
-        cleaning=CleaningConfig(min_duration_s=0.0),
-        scenes={"empty": scene},
-    )
-
-
 @pytest.mark.slow
-def test_sac_reaches_the_goal_in_an_empty_scene(tmp_path: Path) -> None:
-    data = write_empty_scene(tmp_path)
+def test_sac_reaches_the_goal_in_an_empty_scene(tmp_path: Path, empty_scene: DataConfig) -> None:
+    data = empty_scene
     overrides = [
         "train.algo=sac_handcrafted",
         "train.iterations=4000",
