@@ -267,7 +267,8 @@ class IRLConfig:
     absorbing: bool = True
     """Absorbing states at the goal (Kostrikov et al. 2019, DAC): the reward learns R(absorbing), and a goal
     transition's SAC reward adds gamma / (1 - gamma) * R(absorbing), so a learned reward of either sign no
-    longer biases the agent toward or away from ending its episode."""
+    longer biases the agent toward or away from ending its episode. ReplayIRL only: det-MEDIRL's loss does
+    not learn R(absorbing), so it ignores this key."""
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "irl.hidden_sizes", "needs positive sizes")
@@ -404,11 +405,6 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         _check_scene_names(self)
-        _check(
-            not (self.irl.absorbing and self.train.algo == "det_medirl"),
-            "irl.absorbing",
-            "only ReplayIRL learns the absorbing state's reward; set it false for train.algo=det_medirl",
-        )
 
 
 # --------------------------------------------------------------------------- loading

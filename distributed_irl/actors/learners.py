@@ -28,17 +28,23 @@ class SACLearner:
     """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}).
 
     With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
+    With `absorbing` (ReplayIRL with `irl.absorbing`), goal transitions also get the absorbing state's value.
     """
 
     def __init__(
-        self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig | None, seed: np.random.SeedSequence
+        self,
+        obs_dim: int,
+        sac_cfg: SACConfig,
+        irl_cfg: IRLConfig | None,
+        seed: np.random.SeedSequence,
+        absorbing: bool = False,
     ) -> None:
         self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
         with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
             self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output) if irl_cfg is not None else None
         if self.reward_net is not None:
             self.reward_net.requires_grad_(False)
-        self.absorbing = irl_cfg is not None and irl_cfg.absorbing
+        self.absorbing = absorbing
         self.gamma = sac_cfg.gamma
         self.reward_version = -1
 

@@ -76,8 +76,8 @@ class RolloutWorker:
     def act(self, obs: np.ndarray, random: bool) -> tuple[np.ndarray, np.ndarray]:
         """Actions and their log-density under the policy that chose them (uniform: -A log 2)."""
         if random or self.policy_version < 0:
-            action = self.action_rng.uniform(-1.0, 1.0, size=(len(obs), ACTION_DIM)).astype(np.float32)
-            return action, np.full(len(obs), UNIFORM_LOG_DENSITY, np.float32)
+            uniform = self.action_rng.uniform(-1.0, 1.0, size=(len(obs), ACTION_DIM)).astype(np.float32)
+            return uniform, np.full(len(obs), UNIFORM_LOG_DENSITY, np.float32)
         with torch.no_grad():
             action, log_prob = self.policy.sample(torch.as_tensor(obs), self.noise)
         return action.numpy(), log_prob.numpy()

@@ -242,9 +242,10 @@ class SAC:
         self.log_alpha = torch.tensor(float(np.log(cfg.initial_alpha)), device=self.device, requires_grad=True)
         self.generator = torch.Generator(device=self.device).manual_seed(noise_seed)
         # fused: one kernel per step for all of a net's tensors (3x faster than the per-tensor loop on CPU).
-        adamw = {"lr": cfg.lr, "weight_decay": cfg.weight_decay, "fused": True}
-        self.policy_optimizer = torch.optim.AdamW(self.policy.parameters(), **adamw)
-        self.q_optimizer = torch.optim.AdamW(self.q.parameters(), **adamw)
+        self.policy_optimizer = torch.optim.AdamW(
+            self.policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True
+        )
+        self.q_optimizer = torch.optim.AdamW(self.q.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
         self.policy_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.policy_optimizer, cfg.lr_decay)
         self.q_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.q_optimizer, cfg.lr_decay)

@@ -56,7 +56,8 @@ def run_seeds(cfg: ExperimentConfig) -> RunSeeds:
 
 def make_sac_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> SACLearner:
     irl = cfg.irl if cfg.train.algo != "sac_handcrafted" else None
-    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac)
+    absorbing = cfg.train.algo == "replay_irl" and cfg.irl.absorbing  # det-MEDIRL does not learn R(absorbing)
+    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac, absorbing=absorbing)
 
 
 def make_reward_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> RewardLearner | None:

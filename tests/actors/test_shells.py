@@ -3,6 +3,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import torch
 
 from distributed_irl.actors.replay import RateLimiter, ReplayBuffer
 from distributed_irl.actors.rollout import RolloutWorker
@@ -66,8 +67,17 @@ def test_shells_collect_add_sample_update(experiment_cfg: ExperimentConfig) -> N
     )
     obs_dim = worker.env.core.num_features
     worker.set_weights(sac.weights())
+    warmup = worker.collect(3, random=True)
+    np.testing.assert_allclose(warmup.transitions.behaviour_log_prob, -2 * np.log(2), rtol=1e-6)  # uniform on [-1, 1]^2
+    assert replay.add(warmup.transitions) == 6
     chunk = worker.collect(40)
     assert len(chunk.transitions.reward) == 80 and np.all(chunk.transitions.policy_version == 0)
+    # The worker records log pi of each action under the policy that chose it.
+    t = chunk.transitions
+    with torch.no_grad():
+        expected = worker.policy.log_prob(torch.as_tensor(t.obs), torch.as_tensor(t.action)).numpy()
+    unsaturated = np.abs(t.action).max(axis=1) < 0.999  # atanh of a rounded tanh is exact only away from +-1
+    np.testing.assert_allclose(t.behaviour_log_prob[unsaturated], expected[unsaturated], atol=2e-3)
     assert len(chunk.episodes) >= 2  # 30-step episodes ended inside the chunk
     assert replay.add(chunk.transitions) == 80
     batch = replay.sample(16, "sac")

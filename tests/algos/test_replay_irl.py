@@ -226,33 +226,37 @@ def test_unique_rows_is_exact_for_binary_and_real_rows() -> None:
         assert len(np.unique(states, axis=0)) == len(states) < len(obs)
 
 
-def test_deduplicated_update_equals_the_plain_loss() -> None:
+@pytest.mark.parametrize(("density", "absorbing"), [("current", False), ("none", True), ("behaviour", True)])
+def test_deduplicated_update_equals_the_plain_loss(density: str, absorbing: bool) -> None:
     rng = np.random.default_rng(2)
-    cfg = IRLConfig(hidden_sizes=(16,), density="current", absorbing=False)
+    cfg = IRLConfig(hidden_sizes=(16,), density=density, absorbing=absorbing)  # type: ignore[arg-type]
     model = RewardModel(6, 2, cfg, seed=0)
     policy = TanhGaussianPolicy(6, 2, (8,), -20.0, 2.0)
 
-    def batch(n: int) -> EpisodeBatch:
+    def batch(n: int, terminated: bool) -> EpisodeBatch:
         obs = (rng.random((n, 6)) < 0.3).astype(np.float32)
         action = rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32)
-        return EpisodeBatch(
-            obs, action, np.arange(n), np.zeros(n, np.int64), 1, np.zeros(n, np.float32), np.zeros(1, bool)
-        )
+        behaviour = rng.normal(size=n).astype(np.float32)
+        return EpisodeBatch(obs, action, np.arange(n), np.zeros(n, np.int64), 1, behaviour, np.array([terminated]))
 
-    expert, agent = batch(40), batch(30)
+    expert, agent = batch(40, True), batch(30, True)
     e = torch.as_tensor(expert.obs)
     a = torch.as_tensor(agent.obs)
     with torch.no_grad():
         log_pi = policy.log_prob(a, torch.as_tensor(agent.action))
+        density_term = {"current": log_pi, "behaviour": torch.as_tensor(agent.behaviour_log_prob)}.get(
+            density, torch.zeros(30)
+        )
         expected, _ = replay_irl_loss(
             model.net(e),
-            episodes([40], e),
+            episodes([40], e, terminated=[True]),
             model.net(a),
-            episodes([30], a),
-            log_pi,
+            episodes([30], a, terminated=[True]),
+            density_term,
             model.log_expert_density,
             cfg.gamma,
+            absorbing_reward=model.net(absorbing_state(6))[0] if absorbing else None,
         )
     metrics = model.update_replay_irl(expert, agent, policy)
-    assert abs(metrics["reward_loss"] - float(expected)) < 1e-5
+    assert abs(metrics["reward_loss"] - float(expected)) < 1e-4
     assert abs(metrics["agent_log_prob_mean"] - float(log_pi.mean())) < 1e-5

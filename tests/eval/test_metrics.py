@@ -9,7 +9,14 @@ from distributed_irl.config import EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
-from distributed_irl.eval.metrics import aggregate, curve_band, episode_metrics, moving_average, t_interval
+from distributed_irl.eval.metrics import (
+    aggregate,
+    curve_band,
+    episode_metrics,
+    moving_average,
+    seed_means,
+    t_interval,
+)
 
 FPS = 25.0
 
@@ -94,6 +101,27 @@ def test_one_collision_means_no_success_even_at_the_goal() -> None:
     assert m["reached_goal"][0]
     assert m["num_collisions"][0] == 1
     assert not m["success"][0]
+    assert m["outcome"][0] == "goal_with_collision"
+
+
+def test_outcomes_tell_the_time_limit_from_the_end_of_the_data() -> None:
+    # The walker's data end at frame 100; the other pedestrian's track keeps the scene going to frame 300.
+    scene = make_scene([(0, walker()), (0, np.full((301, 2), 10.0))])
+    standing = lambda obs, state: np.array([[-1.0, 0.0]] * len(obs))  # noqa: E731 - speed 0, never reaches the goal
+    for max_steps, outcome, length in ((50, "time_limit", 50), (1000, "data_end", 300)):
+        core = CrowdCore(scene, EnvConfig(max_steps=max_steps), FeaturesConfig())
+        m = episode_metrics(run_episodes(core, np.array([0]), standing), core.start_pos[[0]], core.dt)
+        assert m["outcome"][0] == outcome and m["episode_steps"][0] == length
+        assert m["closest_goal_distance_m"][0] == pytest.approx(4.0)  # it never moved from (-2, 0)
+    core = CrowdCore(scene, EnvConfig(), FeaturesConfig())
+    m = episode_metrics(
+        run_episodes(core, np.array([0]), lambda obs, state: core.ground_truth_action(state)),
+        core.start_pos[[0]],
+        core.dt,
+    )
+    assert m["outcome"][0] == "success" and m["closest_goal_distance_m"][0] <= 0.1
+    means = seed_means(m)
+    assert means["outcome_success"] == 1.0 and means["outcome_time_limit"] == 0.0
 
 
 def test_policy_drift_grows_with_the_gap_to_the_true_path() -> None:
