@@ -1,13 +1,21 @@
-"""Fixtures of the learning tests: a synthetic empty scene."""
+"""Fixtures of the learning tests: a synthetic empty scene, and training on it against a random policy."""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from distributed_irl.config import CleaningConfig, DataConfig, SceneConfig
+from distributed_irl.config import CleaningConfig, DataConfig, EnvConfig, SceneConfig, load_config
+from distributed_irl.data.scenes import load_scene
+from distributed_irl.envs.dynamics import CrowdCore
+from distributed_irl.envs.rollouts import Rollouts, run_episodes
+from distributed_irl.runtime.serial import SerialTrainer
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def write_empty_scene(root: Path, num_pedestrians: int = 12) -> DataConfig:
@@ -37,3 +45,30 @@ def write_empty_scene(root: Path, num_pedestrians: int = 12) -> DataConfig:
 def empty_scene(tmp_path: Path) -> DataConfig:
     """The data config of an empty scene (see `write_empty_scene`) under tmp_path, as scene "empty"."""
     return write_empty_scene(tmp_path)
+
+
+@pytest.fixture
+def train_on_empty_scene(
+    tmp_path: Path, empty_scene: DataConfig
+) -> Callable[[str, list[str]], tuple[Rollouts, Rollouts]]:
+    """Train a preset (with overrides) serially on the empty scene, 80-step episodes.
+
+    Returns the episodes of every pedestrian under a uniform-random policy and under the trained
+    policy's mean action.
+    """
+
+    def train(preset: str, overrides: list[str]) -> tuple[Rollouts, Rollouts]:
+        paths = [f"train.runs_dir={tmp_path / 'runs'}", "train.name=empty"]
+        base = load_config(REPO / "configs" / preset, [*overrides, *paths])
+        cfg = dataclasses.replace(base, data=empty_scene, env=EnvConfig(scene="empty", max_steps=80))
+        core = CrowdCore(load_scene("empty", empty_scene), cfg.env, cfg.features)
+        pedestrians = np.arange(core.scene.num_pedestrians)
+        uniform = np.random.default_rng(0)
+        random = run_episodes(core, pedestrians, lambda obs, state: uniform.uniform(-1, 1, (len(obs), 2)))
+        trainer = SerialTrainer(cfg, tmp_path / "runs" / "empty", progress=False)
+        while trainer.iteration < cfg.train.iterations:
+            trainer.iterate()
+        learned = run_episodes(core, pedestrians, lambda obs, state: trainer.sac.sac.act(obs, deterministic=True))
+        return random, learned
+
+    return train

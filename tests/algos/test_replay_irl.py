@@ -41,6 +41,29 @@ def softplus(x: float) -> float:
     return math.log1p(math.exp(x))
 
 
+def _one_hot_states(rng: np.random.Generator, num: int, preferred: float) -> np.ndarray:
+    """States with 4 binary features; feature 0 is on with probability `preferred`."""
+    obs = (rng.random((num, 4)) < 0.5).astype(np.float32)
+    obs[:, 0] = rng.random(num) < preferred
+    return obs
+
+
+def _toy_episodes(
+    rng: np.random.Generator, lengths: list[int], preferred: float, log_prob: float = 0.0
+) -> EpisodeBatch:
+    """Episodes of `_one_hot_states` with random actions and a constant behaviour log-prob."""
+    total = sum(lengths)
+    return EpisodeBatch(
+        obs=_one_hot_states(rng, total, preferred),
+        action=rng.uniform(-0.9, 0.9, size=(total, 2)).astype(np.float32),
+        step=np.concatenate([np.arange(n) for n in lengths]),
+        episode=np.repeat(np.arange(len(lengths)), lengths),
+        num_episodes=len(lengths),
+        behaviour_log_prob=np.full(total, log_prob, np.float32),
+        terminated=np.zeros(len(lengths), bool),
+    )
+
+
 def test_expert_log_density_is_the_gaussian_constant() -> None:
     assert expert_log_density(1.0, 1) == -0.5 * math.log(2 * math.pi)
     assert abs(expert_log_density(0.089, 2) - 3.0) < 0.01  # NOTES §4.3 item 6: about 1.5 per dimension
@@ -126,21 +149,10 @@ def test_each_density_option_ranks_an_expert_state_above_a_replay_state(density:
     model = RewardModel(4, 2, cfg, seed=0)
     policy = TanhGaussianPolicy(4, 2, (8,), -20.0, 2.0)
     lengths = [10] * 8
-
-    def batch(preferred: float, log_prob: float) -> EpisodeBatch:
-        total = sum(lengths)
-        return EpisodeBatch(
-            obs=_one_hot_states(rng, total, preferred),
-            action=rng.uniform(-0.9, 0.9, size=(total, 2)).astype(np.float32),
-            step=np.concatenate([np.arange(n) for n in lengths]),
-            episode=np.repeat(np.arange(len(lengths)), lengths),
-            num_episodes=len(lengths),
-            behaviour_log_prob=np.full(total, log_prob, np.float32),
-            terminated=np.zeros(len(lengths), bool),
-        )
-
     for _ in range(100):
-        metrics = model.update_replay_irl(batch(1.0, 0.0), batch(0.0, 2.0), policy)
+        expert = _toy_episodes(rng, lengths, preferred=1.0)
+        agent = _toy_episodes(rng, lengths, preferred=0.0, log_prob=2.0)
+        metrics = model.update_replay_irl(expert, agent, policy)
     expert_like = np.array([[1, 0, 1, 0]], np.float32)
     replay_like = np.array([[0, 0, 1, 0]], np.float32)
     assert relabel_rewards(model.net, expert_like)[0] > relabel_rewards(model.net, replay_like)[0]
@@ -177,13 +189,6 @@ def test_feature_rmse() -> None:
     assert abs(feature_rmse(expert, agent) - math.sqrt((0.25 + 0.25) / 2)) < 1e-6
 
 
-def _one_hot_states(rng: np.random.Generator, num: int, preferred: float) -> np.ndarray:
-    """States with 4 binary features; feature 0 is on with probability `preferred`."""
-    obs = (rng.random((num, 4)) < 0.5).astype(np.float32)
-    obs[:, 0] = rng.random(num) < preferred
-    return obs
-
-
 def test_reward_learner_ranks_the_expert_feature_higher() -> None:
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
@@ -191,21 +196,8 @@ def test_reward_learner_ranks_the_expert_feature_higher() -> None:
     model = RewardModel(4, 2, cfg, seed=0)
     policy = TanhGaussianPolicy(4, 2, (16,), -20.0, 2.0)
     lengths = [20] * 16
-
-    def batch(preferred: float) -> EpisodeBatch:
-        total = sum(lengths)
-        return EpisodeBatch(
-            obs=_one_hot_states(rng, total, preferred),
-            action=rng.uniform(-0.9, 0.9, size=(total, 2)).astype(np.float32),
-            step=np.concatenate([np.arange(n) for n in lengths]),
-            episode=np.repeat(np.arange(len(lengths)), lengths),
-            num_episodes=len(lengths),
-            behaviour_log_prob=np.zeros(total, np.float32),
-            terminated=np.zeros(len(lengths), bool),
-        )
-
     for _ in range(150):
-        metrics = model.update_replay_irl(batch(0.9), batch(0.1), policy)
+        metrics = model.update_replay_irl(_toy_episodes(rng, lengths, 0.9), _toy_episodes(rng, lengths, 0.1), policy)
     on = np.array([[1, 0, 0, 0], [1, 1, 1, 1]], np.float32)
     off = np.array([[0, 0, 0, 0], [0, 1, 1, 1]], np.float32)
     assert np.all(relabel_rewards(model.net, on) > relabel_rewards(model.net, off) + 0.5)

@@ -7,25 +7,19 @@ R_theta, learned from the expert and replay episodes.
 
 from __future__ import annotations
 
-import dataclasses
-from pathlib import Path
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from distributed_irl.config import DataConfig, EnvConfig, load_config
-from distributed_irl.data.scenes import load_scene
-from distributed_irl.envs.dynamics import CrowdCore
-from distributed_irl.envs.rollouts import run_episodes
-from distributed_irl.runtime.serial import SerialTrainer
-
-REPO = Path(__file__).resolve().parents[2]
+from distributed_irl.envs.rollouts import Rollouts
 
 
 @pytest.mark.slow
-def test_default_replay_irl_reaches_the_goal_more_often_than_random(tmp_path: Path, empty_scene: DataConfig) -> None:
-    data = empty_scene
-    overrides = [
+def test_default_replay_irl_reaches_the_goal_more_often_than_random(
+    train_on_empty_scene: Callable[[str, list[str]], tuple[Rollouts, Rollouts]],
+) -> None:
+    overrides = [  # smaller nets and batches; everything else is the default ReplayIRL config
         "train.iterations=4000",
         "train.warmup_steps=300",
         "train.log_every=4000",
@@ -37,25 +31,9 @@ def test_default_replay_irl_reaches_the_goal_more_often_than_random(tmp_path: Pa
         "irl.lr=1e-3",
         "irl.num_expert_episodes=4",
         "irl.num_agent_episodes=4",
-        f"train.runs_dir={tmp_path / 'runs'}",
-        "train.name=empty",
     ]
-    # Everything else is the default ReplayIRL config.
-    base = load_config(REPO / "configs" / "replayirl.yaml", overrides)
-    cfg = dataclasses.replace(base, data=data, env=EnvConfig(scene="empty", max_steps=80))
-    core = CrowdCore(load_scene("empty", data), cfg.env, cfg.features)
-    pedestrians = np.arange(core.scene.num_pedestrians)
-    uniform = np.random.default_rng(0)
-    random = run_episodes(core, pedestrians, lambda obs, state: uniform.uniform(-1, 1, (len(obs), 2)))
-
-    trainer = SerialTrainer(cfg, tmp_path / "runs" / "empty", progress=False)
-    while trainer.iteration < cfg.train.iterations:
-        trainer.iterate()
-    learned = run_episodes(core, pedestrians, lambda obs, state: trainer.sac.sac.act(obs, deterministic=True))
+    random, learned = train_on_empty_scene("replayirl.yaml", overrides)
     # Measured: random 0 of 12, the learned policy 11 of 12 (seeds 0 and 1).
     assert random.terminated.mean() <= 0.2
-    assert learned.terminated.mean() >= random.terminated.mean() + 0.4, (
-        learned.terminated,
-        learned.closest_goal_distance,
-    )
+    assert learned.terminated.mean() >= random.terminated.mean() + 0.4, learned.closest_goal_distance
     assert np.median(learned.closest_goal_distance) < np.median(random.closest_goal_distance)
