@@ -323,8 +323,9 @@ def _ablation_text(summary: dict[str, Any]) -> str:
     for variant, info in summary["variants"].items():
         m = info["metrics"]
         success, collisions = m["success"], m["num_collisions"]["mean"]
+        interval = "" if success["ci95"] is None else f" ± {success['ci95']:.3f}"  # one seed: no interval
         lines.append(
-            f"  {variant}: success {success['mean']:.3f} ± {success['ci95']:.3f} over {info['seeds']} seeds, "
+            f"  {variant}: success {success['mean']:.3f}{interval} over {info['seeds']} seeds, "
             f"collision steps {collisions:.2f}"
         )
     return "\n".join(lines)

@@ -91,13 +91,17 @@ def summarise_variants(runs: list[_Run], scene: str) -> dict[str, Any]:
 def plot_variant_success(summary: dict[str, Any], path: Path) -> None:
     variants = list(summary["variants"])
     fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(variants) + 2), 3.6))
-    means = [summary["variants"][v]["metrics"]["success"]["mean"] for v in variants]
-    errors = [np.nan_to_num(summary["variants"][v]["metrics"]["success"]["ci95"]) for v in variants]
-    ax.bar(range(len(variants)), means, yerr=errors, capsize=4, color="#1f77b4")
+    means = np.array([summary["variants"][v]["metrics"]["success"]["mean"] for v in variants])
+    errors = np.array([summary["variants"][v]["metrics"]["success"]["ci95"] for v in variants], dtype=float)
+    ax.bar(range(len(variants)), means, color="#1f77b4")
+    has_interval = np.isfinite(errors)  # one seed: no interval, so no error bar
+    x = np.arange(len(variants))
+    ax.errorbar(x[has_interval], means[has_interval], yerr=errors[has_interval], fmt="none", capsize=4, color="k")
     if summary["ground_truth"] is not None:
         ax.axhline(summary["ground_truth"]["success"]["mean"], color="#555555", ls="--", label="ground truth")
         ax.legend(loc="lower right")
-    ax.set_xticks(range(len(variants)), variants, rotation=30, ha="right")
+    labels = [f"{v} ({summary['variants'][v]['seeds']} seeds)" for v in variants]
+    ax.set_xticks(range(len(variants)), labels, rotation=30, ha="right")
     ax.set_ylim(0, 1)
     ax.set_ylabel(f"success on {summary['scene']}")
     ax.set_title("ablations: mean over seeds, 95 % t-interval")

@@ -14,6 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from distributed_irl.cli import main
+from distributed_irl.envs.rollouts import OUTCOMES
+from distributed_irl.eval.ablation import write_ablation
 from distributed_irl.eval.evaluate import GROUND_TRUTH
 from distributed_irl.eval.report import write_report
 from distributed_irl.runtime.evaluation import evaluate_runs
@@ -72,6 +74,19 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
     assert report["summary"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 2
     assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", GROUND_TRUTH}
     assert "| students003 | success:" in markdown
+    assert "How the episodes ended" in markdown
+
+    # The two ReplayIRL seeds are one variant of the ablation table, the SAC run another.
+    ablation = write_ablation(trained_runs, tmp_path / "ablation", SCENE)
+    variants = ablation["variants"]
+    assert list(variants) == ["replay_irl", "sac_handcrafted"] and variants["replay_irl"]["seeds"] == 2
+    assert variants["replay_irl"]["config"]["train.algo"] == "replay_irl"  # the key in which they differ
+    success = [summary["scenes"][SCENE]["replay_irl"]["success"] for summary in summaries[:2]]
+    assert variants["replay_irl"]["metrics"]["success"]["mean"] == pytest.approx(np.mean(success))
+    outcomes = sum(variants["replay_irl"]["metrics"][f"outcome_{o}"]["mean"] for o in OUTCOMES)
+    assert outcomes == pytest.approx(1.0)
+    assert (tmp_path / "ablation" / "success.png").stat().st_size > 1000
+    assert "| replay_irl | 2 |" in (tmp_path / "ablation" / "ablation.md").read_text()
 
 
 def test_evaluate_and_report_refuse_unfit_runs(
