@@ -39,6 +39,12 @@ def variant_name(run_dir: Path) -> str:
     return re.sub(r"-s\d+$", "", run_dir.name)
 
 
+def _mean_of_present(values: list[Any]) -> float:
+    """Mean of the values that are numbers (a method without a discriminator logs none: NaN)."""
+    present = [float(v) for v in values if isinstance(v, (int, float))]
+    return float(np.mean(present)) if present else float("nan")
+
+
 def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in tree.items():
@@ -71,7 +77,7 @@ def summarise_variants(runs: list[_Run], scene: str) -> dict[str, Any]:
             missing = [run.dir.name for run, f in zip(members, frames, strict=True) if len(f) == 0]
             raise ValueError(f"{missing[0]}: not evaluated on {scene}; run `distributed-irl evaluate --scenes {scene}`")
         last = [run.metrics[-1] if run.metrics else {} for run in members]
-        training = {key: float(np.nanmean([line.get(key, np.nan) for line in last])) for key, _, _ in TRAINING_COLUMNS}
+        training = {key: _mean_of_present([line.get(key) for line in last]) for key, _, _ in TRAINING_COLUMNS}
         out[variant] = {
             "runs": [run.dir.name for run in members],
             "seeds": len(members),
