@@ -45,7 +45,6 @@ class SACLearner:
         if self.reward_net is not None:
             self.reward_net.requires_grad_(False)
         self.absorbing = absorbing
-        self.gamma = sac_cfg.gamma
         self.reward_version = -1
 
     @property
@@ -61,7 +60,7 @@ class SACLearner:
         if self.reward_net is None:
             return batch
         terminated = batch.terminated if self.absorbing else None
-        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs, terminated, self.gamma))
+        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma))
 
     def update(self, batch: TransitionBatch) -> dict[str, float]:
         """Relabel with the current reward weights, then one SAC update."""

@@ -47,12 +47,12 @@ def relabel_rewards(
     """
     with torch.no_grad():
         obs = torch.tensor(next_obs, dtype=torch.float32)  # a copy: Ray's arrays are read-only
-        reward = reward_net(obs)
-        if terminated is not None:
-            done = torch.as_tensor(np.asarray(terminated), dtype=torch.bool)
-            absorbing = reward_net(absorbing_state(obs.shape[1]))[0]
-            reward = reward + done.to(reward.dtype) * (gamma / (1.0 - gamma)) * absorbing
-        return reward.numpy()
+        if terminated is None:
+            return reward_net(obs).numpy()
+        # One forward pass for the batch and the absorbing state (a row appended at the end).
+        rewards = reward_net(torch.cat([obs, absorbing_state(obs.shape[1])]))
+        done = torch.as_tensor(np.asarray(terminated), dtype=torch.bool)
+        return (rewards[:-1] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * rewards[-1]).numpy()
 
 
 def unique_rows(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,15 +135,13 @@ def replay_irl_loss(
     agent_reward, agent_density, agent_step = _with_absorbing(agent_reward, agent_log_prob, agent, absorbing_reward)
     expert_discount = _discount(expert_step, gamma)
     agent_discount = _discount(agent_step, gamma)
-    if discount == "logit":
-        expert_logit = expert_discount * expert_reward - expert_density
-        agent_logit = agent_discount * agent_reward - agent_density
-    else:
-        expert_logit = expert_reward - expert_density
-        agent_logit = agent_reward - agent_density
+    # gamma^t scales R inside the logit ("logit") or each step's log-likelihood ("likelihood").
+    in_logit = discount == "logit"
+    expert_logit = (expert_discount if in_logit else 1.0) * expert_reward - expert_density
+    agent_logit = (agent_discount if in_logit else 1.0) * agent_reward - agent_density
     expert_nll = torch.logaddexp(torch.zeros_like(expert_logit), -expert_logit)  # -log D_t
     agent_nll = torch.logaddexp(torch.zeros_like(agent_logit), agent_logit)  # -log(1 - D_t)
-    if discount == "likelihood":
+    if not in_logit:
         expert_nll = expert_discount * expert_nll
         agent_nll = agent_discount * agent_nll
     # Sum over each episode's steps, then average within each group, then add the groups.
