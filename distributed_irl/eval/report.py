@@ -375,12 +375,10 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
     ]
     for scene, methods in report["summary"].items():
         lines += [f"## {scene}", ""]
-        for columns in (METRIC_COLUMNS, OUTCOME_COLUMNS):
-            if columns is OUTCOME_COLUMNS:
-                lines += [
-                    "How the episodes ended (fractions of the episodes), and the closest approach to the goal:",
-                    "",
-                ]
+        outcomes = "How the episodes ended (fractions of the episodes), and the closest approach to the goal:"
+        for caption, columns in ((None, METRIC_COLUMNS), (outcomes, OUTCOME_COLUMNS)):
+            if caption is not None:
+                lines += [caption, ""]
             lines.append("| method | episodes | " + " | ".join(name for _, name, _ in columns) + " |")
             lines.append("|---" * (len(columns) + 2) + "|")
             for method, info in methods.items():
