@@ -175,12 +175,19 @@ class FeaturesConfig:
     """Centres of the heading-change bins (nearest centre wins; the last bin takes everything above)."""
     miss_distance: Literal["tan", "sin"] = "tan"
     """Miss distance |d| tan(phi) as in the authors' code, or the true closest approach |d| sin(phi)."""
+    contact_radius_m: float = 0.0
+    """0: the paper's 80 features. > 0: 8 more columns (a contact block after the speed), set per
+    direction by a pedestrian closer than this. The paper's features cannot tell a collision (< 0.2 m)
+    from walking in a group (< 0.34 m, the intimate bit), so the reward cannot single collisions out."""
 
     def __post_init__(self) -> None:
         _check(self.inner_radius_m > 0, "features.inner_radius_m", "must be > 0")
         _check(self.outer_radius_m > self.inner_radius_m, "features.outer_radius_m", "must exceed inner_radius_m")
         _check(self.risk_threshold_m > 0, "features.risk_threshold_m", "must be > 0")
         _check(self.intimate_radius_m > 0, "features.intimate_radius_m", "must be > 0")
+        _check(
+            0 <= self.contact_radius_m < self.outer_radius_m, "features.contact_radius_m", "must lie in [0, outer_radius_m)"
+        )
         _check(self.max_speed_mps > 0, "features.max_speed_mps", "must be > 0")
         _check(self.num_speed_bins >= 1, "features.num_speed_bins", "must be >= 1")
         edges = self.heading_error_edges_rad

@@ -19,6 +19,8 @@ columns  size  block           encoding
                                sector; sectors 0-7 inner ring, 8-15 outer ring
 66-73    8     intimate        multi-hot: a pedestrian closer than `intimate_radius_m`
 74-79    6     speed           one-hot: equal-width bins over [0, max_speed_mps)
+80-87    8     contact         multi-hot: a pedestrian closer than `contact_radius_m`; only
+                               when `contact_radius_m` > 0 (not in the paper)
 =======  ====  ==============  ============================================================
 
 Frames: world vectors are right-handed, angles counter-clockwise from +x. The agent frame's
@@ -135,8 +137,8 @@ _SECTOR_ROTATION = complex(np.exp(1j * 9.0 * math.pi / 8.0))
 
 
 def feature_dim(cfg: FeaturesConfig) -> int:
-    """Length of the feature vector: 74 + `cfg.num_speed_bins` (80 by default)."""
-    return _SPEED + cfg.num_speed_bins
+    """Length of the feature vector: 74 + `cfg.num_speed_bins` (80 by default), + 8 with a contact block."""
+    return _SPEED + cfg.num_speed_bins + (len(_DIRECTIONS) if cfg.contact_radius_m > 0 else 0)
 
 
 def feature_names(cfg: FeaturesConfig) -> tuple[str, ...]:
@@ -157,6 +159,8 @@ def feature_names(cfg: FeaturesConfig) -> tuple[str, ...]:
     names += [f"intimate_{d}" for d in _DIRECTIONS]
     width = cfg.max_speed_mps / cfg.num_speed_bins
     names += [f"speed_{k * width:.2f}-{(k + 1) * width:.2f}" for k in range(cfg.num_speed_bins)]
+    if cfg.contact_radius_m > 0:
+        names += [f"contact_{d}" for d in _DIRECTIONS]
     return tuple(names)
 
 
@@ -168,6 +172,8 @@ class _Constants(NamedTuple):
     inner: float
     outer: float
     intimate: float
+    contact: float
+    """Contact radius (0: no contact block); the block starts at column `dim - 8`."""
     tau: float
     use_sin: bool
 
@@ -198,6 +204,7 @@ def _constants(cfg: FeaturesConfig) -> _Constants:
         inner=cfg.inner_radius_m,
         outer=cfg.outer_radius_m,
         intimate=cfg.intimate_radius_m,
+        contact=cfg.contact_radius_m,
         tau=cfg.risk_threshold_m,
         use_sin=cfg.miss_distance == "sin",
     )
@@ -344,4 +351,8 @@ def risk_features(
     intimate = dist < const.intimate
     if np.count_nonzero(intimate):
         flat[(row_start[env] + _INTIMATE_COLUMN_OF_J[j])[intimate]] = 1.0
+    if const.contact > 0:
+        contact = dist < const.contact
+        if np.count_nonzero(contact):
+            flat[(row_start[env] + (const.dim - 8) + _DIRECTION_OF_J[j])[contact]] = 1.0
     return out

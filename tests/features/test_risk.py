@@ -211,6 +211,17 @@ def test_intimate_bits() -> None:
     np.testing.assert_array_equal(risk_levels(feat), expected_levels(k7=LOW, k5=LOW, k3=HIGH))
 
 
+def test_contact_block() -> None:
+    peds = [((0.0, 0.15), (0.0, 1.0)), ((-0.3, 0.0), (-1.0, 0.0)), ((0.1, -0.1), (0.0, 0.0))]
+    assert feature_dim(CFG) == 80 and scene(peds=peds).shape == (80,)  # off by default: the paper's features
+    cfg = dataclasses.replace(CFG, contact_radius_m=0.2)
+    feat = scene(peds=peds, cfg=cfg)
+    assert feat.shape == (88,) and feature_names(cfg)[80 + LEFT] == "contact_left"
+    np.testing.assert_array_equal(np.flatnonzero(feat[80:]), [FORWARD_RIGHT, LEFT])  # 0.3 m behind: intimate only
+    np.testing.assert_array_equal(np.flatnonzero(feat[66:74]), [FORWARD_RIGHT, BACK, LEFT])
+    np.testing.assert_array_equal(feat[:80], scene(peds=peds))  # the paper's 80 columns are unchanged
+
+
 # ----------------------------------------------------------------------------- agent-only blocks
 
 
@@ -450,6 +461,8 @@ def reference_features(inputs: dict[str, np.ndarray], b: int, cfg: FeaturesConfi
         levels[k] = max(levels[k], level)
         if dist < cfg.intimate_radius_m:
             feat[66 + sector] = 1
+        if dist < cfg.contact_radius_m:
+            feat[74 + cfg.num_speed_bins + sector] = 1
     feat[18 + 3 * np.arange(16) + levels] = 1
     return feat
 
@@ -471,9 +484,11 @@ def test_other_config_values() -> None:
         intimate_radius_m=0.6,
         max_speed_mps=2.0,
         num_speed_bins=4,
+        contact_radius_m=0.3,
     )
     inputs = random_inputs(np.random.default_rng(5), 60, 20)
     feat = risk_features(**inputs, cfg=cfg, dt=DT)
-    assert feat.shape == (60, 78)
+    assert feat.shape == (60, 86)
+    assert feat[:, 78:].sum() > 0  # the random scenes do set contact bits
     for b in range(60):
         np.testing.assert_array_equal(feat[b], reference_features(inputs, b, cfg), err_msg=f"row {b}")
