@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
 
-from distributed_irl.config import ExperimentConfig
+from distributed_irl.config import ExperimentConfig, SACConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
@@ -71,7 +72,8 @@ def _bench_env(cfg: ExperimentConfig, num_envs: int, seconds: float) -> dict[str
 
 
 def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]:
-    """SAC updates/s (batch `sac.batch_size`) and ReplayIRL reward updates/s (n_E + n_B real-length episodes).
+    """SAC updates/s (batch `sac.batch_size`) in fp32 and bf16, against a plain PyTorch SAC update of the same
+    networks, and ReplayIRL reward updates/s (n_E + n_B real-length episodes).
 
     One core, one torch thread, the configured (paper) network sizes. Replay episodes are stood in
     for by expert trajectories with random actions: the cost depends only on their lengths.
@@ -80,11 +82,69 @@ def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]
         return _bench_learner(cfg, seconds)
 
 
+def plain_sac_update(obs_dim: int, cfg: SACConfig, seed: int) -> Callable[[Any], None]:
+    """The SAC update a user would write in plain PyTorch (cleanrl's style): the reference of `bench learner`.
+
+    Same networks and losses as `algos/sac.py` (twin Q, tanh-Gaussian policy, auto-alpha, AdamW with
+    its default per-tensor loop, a Python loop for Polyak averaging), without this package's levers:
+    no fused optimiser steps, no bf16. Takes a tensor batch (`to_tensor_batch`).
+    """
+    import torch
+
+    from distributed_irl.nets.mlp import make_mlp
+    from distributed_irl.nets.policy import TanhGaussianPolicy
+
+    torch.manual_seed(seed)
+    policy = TanhGaussianPolicy(obs_dim, 2, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max)
+    critics = [make_mlp(obs_dim + 2, cfg.hidden_sizes, 1) for _ in range(2)]
+    targets = [make_mlp(obs_dim + 2, cfg.hidden_sizes, 1) for _ in range(2)]
+    for target, critic in zip(targets, critics, strict=True):
+        target.load_state_dict(critic.state_dict())
+    log_alpha = torch.zeros((), requires_grad=True)
+    q_params = [p for critic in critics for p in critic.parameters()]
+    q_opt = torch.optim.AdamW(q_params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+    pi_opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+    alpha_opt = torch.optim.Adam([log_alpha], lr=cfg.lr, foreach=False)
+
+    def q_values(nets: Sequence[torch.nn.Module], obs: torch.Tensor, action: torch.Tensor) -> list[torch.Tensor]:
+        x = torch.cat([obs, action], dim=-1)
+        return [net(x).squeeze(-1) for net in nets]
+
+    def update(batch: Any) -> None:
+        alpha = log_alpha.exp().item()
+        with torch.no_grad():
+            next_action, next_log_prob = policy.sample(batch.next_obs)
+            next_q = torch.min(*q_values(targets, batch.next_obs, next_action)) - alpha * next_log_prob
+            target = batch.reward + cfg.gamma * (~batch.terminated).float() * next_q
+        q1, q2 = q_values(critics, batch.obs, batch.action)
+        q_loss = 0.5 * (((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean())
+        q_opt.zero_grad()
+        q_loss.backward()
+        q_opt.step()
+        action, log_prob = policy.sample(batch.obs)
+        pi_loss = (alpha * log_prob - torch.min(*q_values(critics, batch.obs, action))).mean()
+        pi_opt.zero_grad()
+        pi_loss.backward()
+        pi_opt.step()
+        alpha_loss = -(log_alpha * (log_prob.detach() - 2.0)).mean()
+        alpha_opt.zero_grad()
+        alpha_loss.backward()
+        alpha_opt.step()
+        with torch.no_grad():
+            for target_net, critic in zip(targets, critics, strict=True):
+                for tp, p in zip(target_net.parameters(), critic.parameters(), strict=True):
+                    tp.mul_(1.0 - cfg.tau).add_(cfg.tau * p)
+        for metric in (q_loss, pi_loss, alpha_loss, q1.mean(), log_prob.mean()):
+            metric.item()
+
+    return update
+
+
 def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     import torch
 
     from distributed_irl.algos.reward_model import RewardModel
-    from distributed_irl.algos.sac import SAC
+    from distributed_irl.algos.sac import SAC, to_tensor_batch
     from distributed_irl.data.demos import load_demos
     from distributed_irl.types import TransitionBatch
 
@@ -92,7 +152,6 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
     demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
     obs_dim = demos.features.shape[1]
-    sac = SAC(obs_dim, 2, cfg.sac, seed=cfg.seed)
     size = cfg.sac.batch_size
     rows = rng.integers(len(demos.features) - 1, size=size)
     batch = TransitionBatch(
@@ -116,14 +175,26 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
             count += 1
         return count / (time.perf_counter() - start)
 
-    sac_rate = rate(lambda: sac.update(batch))
+    plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
+    tensor_batch = to_tensor_batch(batch)
+    plain_rate = rate(lambda: plain(tensor_batch))
+    sac_rates = {}
+    for precision in ("fp32", "bf16"):
+        sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
+        sac_rates[precision] = rate(lambda sac=sac: sac.update(batch))
+    configured = cfg.sac.precision
     reward = RewardModel(obs_dim, 2, cfg.irl, seed=cfg.seed)
     expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
     agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
     agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
     reward_rate = rate(lambda: reward.update_replay_irl(expert, agent, sac.policy))
     return {
-        "sac_updates_per_s": round(sac_rate, 2),
+        "sac_updates_per_s": round(sac_rates[configured], 2),
+        "sac_precision": configured,
+        "sac_fp32_updates_per_s": round(sac_rates["fp32"], 2),
+        "sac_bf16_updates_per_s": round(sac_rates["bf16"], 2),
+        "plain_sac_updates_per_s": round(plain_rate, 2),
+        "speedup_over_plain": round(sac_rates[configured] / plain_rate, 3),
         "reward_updates_per_s": round(reward_rate, 2),
         "sac_batch": size,
         "reward_episodes": cfg.irl.num_expert_episodes + cfg.irl.num_agent_episodes,
@@ -137,7 +208,6 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
     averaged over the metrics lines after warm-up. Run directories go to a temporary folder.
     """
-    import dataclasses
     import tempfile
 
     from distributed_irl.runtime.ray_runtime import train_ray

@@ -186,7 +186,9 @@ class FeaturesConfig:
         _check(self.risk_threshold_m > 0, "features.risk_threshold_m", "must be > 0")
         _check(self.intimate_radius_m > 0, "features.intimate_radius_m", "must be > 0")
         _check(
-            0 <= self.contact_radius_m < self.outer_radius_m, "features.contact_radius_m", "must lie in [0, outer_radius_m)"
+            0 <= self.contact_radius_m < self.outer_radius_m,
+            "features.contact_radius_m",
+            "must lie in [0, outer_radius_m)",
         )
         _check(self.max_speed_mps > 0, "features.max_speed_mps", "must be > 0")
         _check(self.num_speed_bins >= 1, "features.num_speed_bins", "must be >= 1")
@@ -229,6 +231,9 @@ class SACConfig:
     """Lower clamp of the policy's log standard deviation."""
     log_std_max: float = 2.0
     """Upper clamp of the policy's log standard deviation."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Arithmetic of the update's hidden layers: float32, or bfloat16 autocast (output layers, losses and
+    optimiser state stay float32). bf16 runs the update faster on CPUs with AMX or AVX512-BF16 (`bench learner`)."""
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "sac.hidden_sizes", "needs positive sizes")

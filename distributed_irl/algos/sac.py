@@ -190,8 +190,7 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
         tau: Polyak factor in (0, 1].
     """
     with torch.no_grad():
-        for target_param, source_param in zip(target.parameters(), source.parameters(), strict=True):
-            target_param.mul_(1.0 - tau).add_(source_param, alpha=tau)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)  # one call for all tensors
         for target_buffer, source_buffer in zip(target.buffers(), source.buffers(), strict=True):
             target_buffer.copy_(source_buffer)
 
@@ -213,8 +212,10 @@ class SAC:
     """Networks, optimisers and schedulers of one SAC learner, with a one-gradient-step `update`.
 
     Optimisers: AdamW (lr, weight_decay) on the policy and on both critics; Adam (lr, no weight
-    decay) on log alpha. Each has an ExponentialLR(lr_decay) stepped after every update. The target
-    critic is a deep copy of the critic with requires_grad False.
+    decay) on log alpha; all fused (one kernel per step). Each has an ExponentialLR(lr_decay) stepped
+    after every update. With `cfg.precision` bf16 the losses' forward passes run under bf16 autocast;
+    parameters, gradients and optimiser state stay float32. The target critic is a deep copy of the
+    critic with requires_grad False.
 
     Args:
         obs_dim: observation features F.
@@ -246,11 +247,15 @@ class SAC:
             self.policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True
         )
         self.q_optimizer = torch.optim.AdamW(self.q.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=cfg.lr, fused=True)
         self.policy_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.policy_optimizer, cfg.lr_decay)
         self.q_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.q_optimizer, cfg.lr_decay)
         self.alpha_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.alpha_optimizer, cfg.lr_decay)
         self.num_updates = 0
+
+    def _autocast(self) -> torch.autocast:
+        """bf16 autocast for the losses' forward passes when `cfg.precision` is bf16 (a no-op for fp32)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     @property
     def alpha(self) -> float:
@@ -274,15 +279,17 @@ class SAC:
         alpha = self.alpha
         lr = self.q_optimizer.param_groups[0]["lr"]
 
-        q_loss, q_metrics = critic_loss(
-            self.q, self.q_target, self.policy, batch, self.cfg.gamma, alpha, self.generator
-        )
+        with self._autocast():
+            q_loss, q_metrics = critic_loss(
+                self.q, self.q_target, self.policy, batch, self.cfg.gamma, alpha, self.generator
+            )
         self.q_optimizer.zero_grad(set_to_none=True)
         q_loss.backward()
         self.q_optimizer.step()
 
         with _frozen(self.q):  # the critic only routes dQ/da to the policy
-            pi_loss, log_prob, pi_metrics = actor_loss(self.policy, self.q, batch, alpha, self.generator)
+            with self._autocast():
+                pi_loss, log_prob, pi_metrics = actor_loss(self.policy, self.q, batch, alpha, self.generator)
             self.policy_optimizer.zero_grad(set_to_none=True)
             pi_loss.backward()
         self.policy_optimizer.step()

@@ -13,6 +13,10 @@ from distributed_irl.nets.mlp import make_mlp
 class TwinQ(nn.Module):
     """Two independent MLP critics on the concatenation [obs, action].
 
+    Two networks, not one batched one: stacking Q_1 and Q_2 into (2, in, out) weights and
+    `torch.baddbmm` per layer measured slower on CPU (60 against 64 SAC updates/s in fp32, 98 against
+    106 under bf16) than two plain matmuls.
+
     Args:
         obs_dim: observation features F.
         action_dim: action dimensions A (normalised actions in [-1, 1]).

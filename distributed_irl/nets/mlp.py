@@ -9,8 +9,17 @@ import torch
 from torch import nn
 
 
+class Float32Linear(nn.Linear):
+    """nn.Linear that computes in float32 even under autocast: the nets' output layers, whose values
+    (Q near -300, log std, rewards) bf16 would round to 3 significant digits."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):  # and the input in the weights' dtype
+            return super().forward(x.to(self.weight.dtype))
+
+
 def make_mlp(in_dim: int, hidden_sizes: Sequence[int], out_dim: int) -> nn.Sequential:
-    """Linear layers with ReLU between them and no activation on the output.
+    """Linear layers with ReLU between them and no activation on the output (a `Float32Linear`).
 
     Args:
         in_dim: input features.
@@ -25,7 +34,7 @@ def make_mlp(in_dim: int, hidden_sizes: Sequence[int], out_dim: int) -> nn.Seque
     for hidden in hidden_sizes:
         layers += [nn.Linear(width, hidden), nn.ReLU()]
         width = hidden
-    layers.append(nn.Linear(width, out_dim))
+    layers.append(Float32Linear(width, out_dim))
     return nn.Sequential(*layers)
 
 

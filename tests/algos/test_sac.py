@@ -317,6 +317,25 @@ def test_policy_state_broadcast(rng: np.random.Generator) -> None:
     assert action.dtype == np.float32 and action.shape == (4, 2) and np.abs(action).max() <= 1.0
 
 
+def test_bf16_update_stays_within_its_rounding_of_fp32(rng: np.random.Generator) -> None:
+    # The same seed and batches: bf16 autocast moves Q by ~2e-4 of its scale and the mean action by
+    # ~3e-3 in 50 updates (measured); the output layers and losses stay float32.
+    fp32, bf16 = SAC(80, 2, SACConfig(), seed=0), SAC(80, 2, SACConfig(precision="bf16"), seed=0)
+    for _ in range(50):
+        batch = _random_batch(rng, 256, 80)
+        m32, m16 = fp32.update(batch), bf16.update(batch)
+    assert m16["critic_loss"] == pytest.approx(m32["critic_loss"], rel=1e-2)
+    assert m16["alpha"] == pytest.approx(m32["alpha"], rel=1e-4)
+    t = to_tensor_batch(batch)
+    with torch.no_grad():
+        q32, q16 = torch.stack(fp32.q(t.obs, t.action)), torch.stack(bf16.q(t.obs, t.action))
+        action_gap = (fp32.policy.deterministic(t.obs) - bf16.policy.deterministic(t.obs)).abs().max().item()
+    q_gap = ((q32 - q16).abs().max() / q32.abs().max()).item()
+    assert 1e-7 < q_gap < 1e-2  # bf16 is in effect, and bounded
+    assert 0.0 < action_gap < 0.05
+    assert q16.dtype == torch.float32
+
+
 # --------------------------------------------------------------------------- learning
 
 _HORIZON = 15
@@ -333,8 +352,19 @@ def _point_return(act, rng: np.random.Generator, num_episodes: int) -> float:
     return float(total.mean())
 
 
-def _train_point(seed: int, num_iterations: int = 350, num_envs: int = 8, num_random: int = 50) -> SAC:
-    cfg = SACConfig(hidden_sizes=(32, 32), batch_size=64, lr=3e-3, lr_decay=1.0, weight_decay=0.0, gamma=0.9, tau=0.02)
+def _train_point(
+    seed: int, num_iterations: int = 350, num_envs: int = 8, num_random: int = 50, precision: str = "fp32"
+) -> SAC:
+    cfg = SACConfig(
+        hidden_sizes=(32, 32),
+        batch_size=64,
+        lr=3e-3,
+        lr_decay=1.0,
+        weight_decay=0.0,
+        gamma=0.9,
+        tau=0.02,
+        precision=precision,
+    )
     sac = SAC(2, 2, cfg, seed)
     rng = np.random.default_rng(seed)
     noise = torch.Generator().manual_seed(seed)
@@ -368,12 +398,13 @@ def _train_point(seed: int, num_iterations: int = 350, num_envs: int = 8, num_ra
     return sac
 
 
-def test_sac_learns_to_reach_the_origin() -> None:
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_sac_learns_to_reach_the_origin(precision: str) -> None:
     # Reference returns on 200 episodes: uniform random -13.1, zero action -11.3, greedy optimum -0.7.
-    # Trained for 300 updates (~2 s), seeds 0-5 reach -2.2 to -2.6.
+    # Trained for 300 updates (~2 s), seeds 0-5 reach -2.2 to -2.6 (fp32 and bf16 alike).
     uniform = np.random.default_rng(0)
     random_return = _point_return(lambda p: uniform.uniform(-1, 1, p.shape), np.random.default_rng(1000), 200)
     assert random_return < -12.0
-    sac = _train_point(seed=0)
+    sac = _train_point(seed=0, precision=precision)
     trained_return = _point_return(lambda p: sac.act(p, deterministic=True), np.random.default_rng(1000), 200)
     assert trained_return > -5.0
