@@ -202,6 +202,51 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     }
 
 
+def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int = 6000) -> dict[str, Any]:
+    """Env steps/s of local mode with each number of rollout workers, on a collection-bound schedule, and the
+    replay actor's ingest ceiling (transitions/s from two writers).
+
+    The schedule makes the learners nearly idle (one SAC update per 64 env steps, one reward update per
+    192), so the figure is what the workers and the replay can move. Logical CPUs are sized so every
+    actor is placed; on a small machine the workers share its cores.
+    """
+    import math
+    import tempfile
+
+    from distributed_irl.runtime.ray_runtime import replay_ingest_rate, train_ray
+    from distributed_irl.runtime.run_dir import read_metrics
+
+    rows = []
+    with tempfile.TemporaryDirectory() as root:
+        for count in workers:
+            rt = dataclasses.replace(cfg.runtime, num_rollout_workers=count)
+            rt = dataclasses.replace(
+                rt, num_cpus=max(os.cpu_count() or 1, math.ceil(count * rt.worker_cpus + rt.sac_cpus + rt.reward_cpus))
+            )
+            train = dataclasses.replace(
+                cfg.train,
+                algo="replay_irl",
+                iterations=iterations,
+                warmup_steps=min(cfg.train.warmup_steps, iterations // 4),
+                sac_every=64,
+                reward_every=192,
+                log_every=max(1, iterations // 12),
+                checkpoint_every=iterations,
+                runs_dir=root,
+                name=f"workers-{count}",
+            )
+            run_dir, _ = train_ray(dataclasses.replace(cfg, runtime=rt, train=train), mode="local", progress=False)
+            lines = read_metrics(run_dir)[2:]  # past the start-up
+            first, last = lines[0], lines[-1]
+            rate = (last["env_steps"] - first["env_steps"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
+            rows.append({"workers": count, "env_steps_per_s": round(rate, 1)})
+    return {
+        "scaling": rows,
+        "replay_ingest_transitions_per_s": round(replay_ingest_rate(cfg, num_writers=2), 1),
+        "chunk_transitions": cfg.runtime.chunk_steps * cfg.train.num_envs,
+    }
+
+
 def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: int = 1000) -> dict[str, Any]:
     """ReplayIRL in local mode and in serial mode on this machine, against the standalone SAC update rate.
 

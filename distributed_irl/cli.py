@@ -196,6 +196,16 @@ def cmd_render(args: argparse.Namespace) -> None:
     _print(result, args.json, lambda r: f"wrote {r['out']} ({r['steps']} steps, reached goal: {r['reached_goal']})")
 
 
+def _worker_counts(text: str) -> list[int]:
+    try:
+        counts = [int(part) for part in text.split(",")]
+    except ValueError:
+        counts = []
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive worker counts like 1,2,4, got {text!r}")
+    return counts
+
+
 def cmd_bench_env(args: argparse.Namespace) -> None:
     from distributed_irl.bench import bench_env
 
@@ -211,10 +221,20 @@ def cmd_bench_learner(args: argparse.Namespace) -> None:
 
 
 def cmd_bench_system(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_system
+    from distributed_irl.bench import bench_scaling, bench_system
 
-    result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
-    _print(result, args.json, _key_values)
+    if args.workers is None:
+        result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
+        _print(result, args.json, _key_values)
+        return
+    result = bench_scaling(_config(args), args.workers, iterations=args.iterations)
+
+    def text(r: dict[str, Any]) -> str:
+        lines = [f"workers {row['workers']}: {row['env_steps_per_s']} env steps/s" for row in r["scaling"]]
+        ceiling = r["replay_ingest_transitions_per_s"]
+        return "\n".join([*lines, f"replay ingest: {ceiling} transitions/s (chunks of {r['chunk_transitions']})"])
+
+    _print(result, args.json, text)
 
 
 # --------------------------------------------------------------------------- train
@@ -467,6 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
     bench_system.add_argument("--iterations", type=int, default=3000, help="budget of each run (default 3000)")
     bench_system.add_argument("--warmup-steps", type=int, default=1000, help="warm-up of each run (default 1000)")
+    bench_system.add_argument(
+        "--workers",
+        type=_worker_counts,
+        default=None,
+        metavar="N,N,...",
+        help="instead: env steps/s per rollout-worker count (collection-bound) and the replay's ingest ceiling",
+    )
     _finish(bench_system, cmd_bench_system)
     return parser
 

@@ -11,12 +11,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
 from distributed_irl.types import EpisodeBatch, TransitionBatch
+
+
+class InsertReceipt(NamedTuple):
+    """What `ReplayBuffer.add_chunk` tells the writer."""
+
+    stored: int
+    """Transitions of the chunk stored (fewer at the budget)."""
+    num_inserted: int
+    """Transitions inserted in total after this chunk (monotone: the newest receipt has the exact count)."""
+    can_insert: bool
+    """Whether the next chunk may go in now (`ReplayBuffer.can_insert`)."""
 
 
 @dataclass
@@ -87,6 +98,11 @@ class ReplayBuffer:
         if count:
             self.replay.add(batch)
         return count
+
+    def add_chunk(self, batch: TransitionBatch) -> InsertReceipt:
+        """`add`, and what a remote writer needs to know afterwards, in one call."""
+        stored = self.add(batch)
+        return InsertReceipt(stored, self.num_inserted, self.can_insert())
 
     def _take(self, consumer: str) -> bool:
         limit = self.limits.get(consumer)

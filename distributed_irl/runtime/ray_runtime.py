@@ -1,7 +1,8 @@
 """The actor-learner runtime on Ray: the same shells as serial mode, each in its own process.
 
-Rollout workers (`RolloutWorker`) collect chunks of transitions with their policy copy; the
-driver moves each chunk into the `ReplayBuffer` actor; the SAC learner actor pulls batches from
+Rollout workers (`RolloutWorker`) collect chunks of transitions with their policy copy and write
+each chunk into the `ReplayBuffer` actor themselves; the driver only schedules them and reads a
+receipt (counts, finished episodes' statistics, the policy version). The SAC learner actor pulls batches from
 the replay (several requests in flight), relabels them with the latest reward weights and
 updates; the reward learner actor pulls whole episodes and updates the reward net. Weights go out
 as one `ray.put` object per publication, tagged with a version, and the same reference is handed
@@ -22,17 +23,17 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import ray
 import torch
-from ray.exceptions import RayActorError
+from ray.exceptions import ActorUnavailableError, RayActorError
 from ray.util.placement_group import get_current_placement_group
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy, PlacementGroupSchedulingStrategy
 from tqdm import tqdm
 
-from distributed_irl.actors.replay import ReplayBuffer
+from distributed_irl.actors.replay import InsertReceipt, ReplayBuffer
 from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.demos import load_demos
@@ -53,12 +54,36 @@ from distributed_irl.runtime.serial import (
     run_seeds,
     worker_kwargs,
 )
-from distributed_irl.types import Weights
+from distributed_irl.types import EpisodeStats, TransitionBatch, Weights
 
 _WAIT_S = 0.05
 _MAX_REBUILDS = 3
+_MAX_RESTART_S = 300
 _MIN_BACKOFF_S = 0.002
 _MAX_BACKOFF_S = 0.05
+
+
+class ChunkReceipt(NamedTuple):
+    """What the driver hears of a chunk a worker wrote into the replay: no transitions."""
+
+    insert: InsertReceipt
+    episodes: list[EpisodeStats]
+    """Statistics of the episodes that ended inside the chunk."""
+    policy_version: int
+    """Version of the weights that chose the chunk's last actions (-1: none yet)."""
+
+
+class _RolloutWorker(RolloutWorker):
+    """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).
+
+    The replay's handle comes with every call, so a worker that Ray restarts, or that outlives a
+    rebuilt replay, always writes to the current one.
+    """
+
+    def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
+        chunk = self.collect(num_steps, random, weights)
+        insert = ray.get(replay.add_chunk.remote(chunk.transitions))
+        return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]))
 
 
 class _SACLearner:
@@ -230,7 +255,7 @@ class RayTrainer:
         seeds = run_seeds(cfg)
         self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
-        worker_cls = ray.remote(RolloutWorker)
+        worker_cls = ray.remote(_RolloutWorker)
         self.workers = [
             worker_cls.options(
                 num_cpus=rt.worker_cpus, max_restarts=rt.max_worker_restarts, max_task_retries=0, **self.placements[i]
@@ -248,6 +273,9 @@ class RayTrainer:
         else:
             self.target_reward = 0
         self.inserted = 0
+        """Transitions in the replay: the largest count a receipt reported (receipts may come out of order)."""
+        self.replay_open = True
+        """Whether the replay took more chunks at the last receipt; asked afresh when no chunk is in flight."""
         self.rollout_steps = 0
         self.sac_updates = 0
         self.reward_updates = 0
@@ -392,6 +420,9 @@ class RayTrainer:
         pending: dict[Any, tuple[str, int]] = {}
         sac_launched, reward_launched = self.sac_updates, self.reward_updates  # a resumed run starts from its counters
         failures = [0] * len(self.workers)
+        restarting = [0] * len(self.workers)
+        """Calls that failed since the worker's last chunk: while Ray brings it back they fail as unavailable,
+        which is no new death (each such failure waits a second; `_MAX_RESTART_S` of them is too many)."""
         chunk_size = rt.chunk_steps * train.num_envs
         next_log = (self.iteration // train.log_every + 1) * train.log_every
         next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
@@ -413,14 +444,18 @@ class RayTrainer:
                 return
             busy = {i for k, i in pending.values() if k in ("chunk", "rollout")}
             room = self.budget - self.inserted - chunk_size * in_flight("chunk")
-            if room <= 0 or not ray.get(self.replay.can_insert.remote()):
+            if room <= 0:
+                return
+            if not in_flight("chunk"):  # no receipt is coming to say when the replay reopens
+                self.replay_open = ray.get(self.replay.can_insert.remote())
+            if not self.replay_open:
                 return
             for i, worker in enumerate(self.workers):
                 if i in busy or room <= 0:
                     continue
                 weights = self.policy_ref if self.sent_versions[i] < self.policy_version else None
                 random = self.inserted + chunk_size * in_flight("chunk") < train.warmup_steps
-                pending[worker.collect.remote(rt.chunk_steps, random, weights)] = ("chunk", i)
+                pending[worker.collect_into.remote(self.replay, rt.chunk_steps, random, weights)] = ("chunk", i)
                 self.sent_versions[i] = self.policy_version
                 room -= chunk_size
 
@@ -462,12 +497,16 @@ class RayTrainer:
                 result = ray.get(ref)
             except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
                 if kind in ("chunk", "rollout"):
-                    self.worker_restarts += 1
-                    failures[index] += 1
-                    if failures[index] > rt.max_worker_restarts + 1:
-                        raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
+                    if restarting[index] > _MAX_RESTART_S:
+                        raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
+                    if not (restarting[index] and isinstance(exc, ActorUnavailableError)):
+                        self.worker_restarts += 1
+                        failures[index] += 1
+                        if failures[index] > rt.max_worker_restarts + 1:
+                            raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
+                        self.event("worker_restarted", worker=index, error=type(exc).__name__)
+                    restarting[index] += 1
                     self.sent_versions[index] = -1  # the restarted worker needs the weights again
-                    self.event("worker_restarted", worker=index, error=type(exc).__name__)
                     time.sleep(1.0)  # give Ray the moment it needs to bring the process back
                     if kind == "rollout":
                         drain_quietly()
@@ -480,11 +519,12 @@ class RayTrainer:
                 return
             if kind in ("chunk", "rollout"):
                 failures[index] = 0
+                restarting[index] = 0
             if kind == "chunk":
-                stored = ray.get(self.replay.add.remote(result.transitions))
-                self.inserted += stored
+                self.inserted = max(self.inserted, result.insert.num_inserted)
+                self.replay_open = result.insert.can_insert
                 self.window.add_episodes(result.episodes)
-                version = int(result.transitions.policy_version[-1])
+                version = result.policy_version
                 if version < 0 <= self.sent_versions[index]:
                     # Weights were sent, yet the chunk knows none: Ray restarted the worker between calls.
                     self.worker_restarts += 1
@@ -558,6 +598,51 @@ class RayTrainer:
         drain()
         bar.close()
         return line
+
+
+def replay_ingest_rate(cfg: ExperimentConfig, num_writers: int = 2, seconds: float = 5.0) -> float:
+    """Transitions/s one replay actor stores when `num_writers` actors push chunks at it as fast as it takes them.
+
+    The chunks are `runtime.chunk_steps` x `train.num_envs` transitions of the configured feature
+    size (the real shapes; the values do not matter), written with `add_chunk` as the workers do.
+    Starts its own local Ray instance unless one is running.
+    """
+    started = connect(cfg, "local")
+    try:
+        kwargs = replay_kwargs(cfg, run_seeds(cfg))
+        replay = ray.remote(ReplayBuffer).options(num_cpus=0).remote(**{**kwargs, "limits": {}, "budget": None})
+        size = cfg.runtime.chunk_steps * cfg.train.num_envs
+        rng = np.random.default_rng(cfg.seed)
+        dim = kwargs["obs_dim"]
+        chunk = TransitionBatch(
+            obs=(rng.random((size, dim)) < 0.1).astype(np.float32),
+            action=rng.uniform(-1, 1, (size, 2)).astype(np.float32),
+            reward=np.zeros(size, np.float32),
+            next_obs=(rng.random((size, dim)) < 0.1).astype(np.float32),
+            terminated=np.zeros(size, bool),
+            truncated=np.arange(size) % 500 == 499,  # episodes end now and then, as in training
+            step=np.arange(size, dtype=np.int64) % 500,
+            episode_id=np.arange(size, dtype=np.int64) // 500,
+            policy_version=np.zeros(size, np.int64),
+            behaviour_log_prob=np.zeros(size, np.float32),
+        )
+
+        @ray.remote(num_cpus=0)
+        def write(replay: Any, chunk: TransitionBatch, seconds: float) -> int:
+            stored, end = 0, time.perf_counter() + seconds
+            while time.perf_counter() < end:
+                stored += ray.get(replay.add_chunk.remote(chunk)).stored
+            return stored
+
+        ray.get(replay.add_chunk.remote(chunk))  # the actor is up
+        start = time.perf_counter()
+        total = sum(ray.get([write.remote(replay, chunk, seconds) for _ in range(num_writers)]))
+        rate = total / (time.perf_counter() - start)
+        ray.kill(replay)
+        return rate
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def train_ray(

@@ -48,6 +48,28 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
     assert iterations == sorted(set(iterations))
 
 
+def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_local: Any, tiny_cfg: Any) -> None:
+    import ray
+
+    from distributed_irl.actors.replay import ReplayBuffer
+    from distributed_irl.runtime.ray_runtime import ChunkReceipt, _RolloutWorker
+    from distributed_irl.runtime.serial import replay_kwargs, run_seeds, worker_kwargs
+
+    cfg = tiny_cfg("train.iterations=50", "train.warmup_steps=10")
+    seeds = run_seeds(cfg)
+    replay = ray.remote(ReplayBuffer).options(num_cpus=0).remote(**replay_kwargs(cfg, seeds, error_buffer=32))
+    worker = ray.remote(_RolloutWorker).options(num_cpus=0).remote(**worker_kwargs(cfg, seeds, 0, 1))
+    receipts = [ray.get(worker.collect_into.remote(replay, 16, True, None)) for _ in range(4)]
+    assert all(isinstance(r, ChunkReceipt) and not hasattr(r, "transitions") for r in receipts)
+    # 16 transitions per chunk until the 50-step budget cuts the fourth; the counts are the replay's own.
+    assert [r.insert.stored for r in receipts] == [16, 16, 16, 2]
+    assert [r.insert.num_inserted for r in receipts] == [16, 32, 48, 50]
+    assert ray.get(replay.counters.remote())["inserted"] == 50
+    assert all(r.policy_version == -1 for r in receipts)  # no weights yet: uniform actions
+    for handle in (worker, replay):
+        ray.kill(handle)
+
+
 def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
     """Once the run has logged its first line, SIGKILL the first process matching `pattern`."""
     deadline = time.time() + 120
@@ -65,7 +87,7 @@ def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
 def test_killed_rollout_worker_is_restarted(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
     killed: list[int] = []
     metrics = tmp_path / "fault" / "metrics.jsonl"
-    killer = threading.Thread(target=_kill_first, args=("ray::RolloutWorker", metrics, killed), daemon=True)
+    killer = threading.Thread(target=_kill_first, args=("ray::_RolloutWorker", metrics, killed), daemon=True)
     killer.start()
     run_dir, last = train_ray(
         # Checkpoints every 60 iterations, inside the 100-step warm-up too: a cut must never wait on
