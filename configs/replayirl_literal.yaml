@@ -1,6 +1,6 @@
 # ReplayIRL read literally from the paper's text (IMPLEMENTATION_NOTES §4.3): the current policy's
 # log pi in the replay steps' logits, gamma^t inside the logit, no absorbing state, and lr decay
-# 0.9999 after every update of every optimiser. configs/replayirl.yaml is what the ablations in
+# 0.9999 after every update of every optimiser, and one env step per iteration (Algorithm 1). configs/replayirl.yaml is what the ablations in
 # docs/results/ablations/ chose instead; this preset keeps the literal reading runnable.
 defaults: replayirl.yaml
 sac:
@@ -11,3 +11,7 @@ irl:
   density: current
   absorbing: false
   output: linear
+train:
+  num_envs: 1
+  sac_every: 1
+  reward_every: 3

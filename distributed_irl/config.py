@@ -315,9 +315,9 @@ class TrainConfig:
     warmup_steps: int = 1_000
     """Uniform-random actions before the policy acts and the learners update."""
     sac_every: int = 1
-    """i_RL: one SAC update every this many env steps."""
+    """i_RL: one SAC update every this many env steps (num_envs env steps per iteration)."""
     reward_every: int = 3
-    """i_IRL: one ReplayIRL reward update every this many iterations."""
+    """i_IRL: one ReplayIRL reward update every this many env steps (iterations when num_envs is 1)."""
     det_medirl_env_steps: int = 500
     """det_medirl: env steps (each with its SAC update) between two reward updates."""
     num_envs: int = 1

@@ -60,6 +60,10 @@ TINY_MODEL = (
     "irl.num_agent_episodes=2",
     "env.max_steps=60",
     "train.warmup_steps=100",
+    # Algorithm 1 step for step (one env per iteration), the schedule the runtime tests count in.
+    "train.num_envs=1",
+    "train.sac_every=1",
+    "train.reward_every=3",
 )
 
 

@@ -51,7 +51,7 @@ def relabel_rewards(
             return reward_net(obs).numpy()
         # One forward pass for the batch and the absorbing state (a row appended at the end).
         rewards = reward_net(torch.cat([obs, absorbing_state(obs.shape[1])]))
-        done = torch.as_tensor(np.asarray(terminated), dtype=torch.bool)
+        done = torch.tensor(terminated, dtype=torch.bool)  # a copy, as above
         return (rewards[:-1] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * rewards[-1]).numpy()
 
 

@@ -57,7 +57,7 @@ def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def _differences(configs: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per variant, the config keys whose values are not the same across all variants (seed, name, paths left out)."""
-    ignored = ("seed", "train.name", "train.runs_dir")
+    ignored = ("seed", "train.name", "train.runs_dir", "data.cache_dir")  # where things go, not what is learned
     keys = sorted({k for c in configs.values() for k in c})
     varying = [k for k in keys if k not in ignored and len({repr(c.get(k)) for c in configs.values()}) > 1]
     return {variant: {k: config.get(k) for k in varying} for variant, config in configs.items()}

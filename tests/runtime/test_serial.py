@@ -42,6 +42,17 @@ def test_serial_run_leaves_a_complete_run_directory(tiny_cfg: Any, tmp_path: Pat
     assert replay_path is not None and len(load_replay(replay_path)) == 300 and state["iteration"] == 300
 
 
+def test_preset_schedule_steps_eight_envs_per_sac_update(tiny_cfg: Any) -> None:
+    # configs/replayirl.yaml: each iteration steps 8 envs, then one SAC update; a reward update every 3.
+    preset = load_config(REPO / "configs" / "replayirl.yaml").train
+    schedule = [f"train.{key}={getattr(preset, key)}" for key in ("num_envs", "sac_every", "reward_every")]
+    _, last = train_serial(tiny_cfg(*SCHEDULE, *schedule, "train.name=eight"), progress=False)
+    assert (preset.num_envs, preset.sac_every, preset.reward_every) == (8, 8, 24)
+    assert last["iteration"] == 300 and last["env_steps"] == 2400
+    assert last["sac_updates"] == (2400 - 100) // 8  # one per iteration after the 100 warm-up env steps
+    assert last["reward_updates"] == pytest.approx((2400 - 100) / 24, abs=1)
+
+
 def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path) -> None:
     straight_dir, straight = train_serial(tiny_cfg(*SCHEDULE, "train.name=straight"), progress=False)
 
