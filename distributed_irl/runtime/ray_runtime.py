@@ -45,6 +45,7 @@ from distributed_irl.runtime.run_dir import (
     latest_checkpoint,
     load_checkpoint,
     load_run_config,
+    resume_checkpoint,
     save_checkpoint,
 )
 from distributed_irl.runtime.serial import (
@@ -656,15 +657,16 @@ def train_ray(
 
     `on_log`, if given, gets every metrics line with the latest published policy weights.
     """
+    checkpoint = None
     if resume is not None:
         cfg = load_run_config(resume)
         run_dir = Path(resume)
+        checkpoint = resume_checkpoint(run_dir)  # before anything starts: a resume never starts over
     else:
         run_dir = create_run_dir(cfg)
     started = connect(cfg, mode)
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)
-        checkpoint = latest_checkpoint(run_dir) if resume is not None else None
         if checkpoint is not None:
             state, replay_path = load_checkpoint(checkpoint)
             trainer.load_state_dict(state, replay_path)

@@ -163,6 +163,30 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
     return folder if (folder / "state.pt").exists() else None
 
 
+def resume_checkpoint(run_dir: str | Path) -> Path | None:
+    """The checkpoint `--resume` continues from: None only for a run that has logged nothing yet.
+
+    A resume never starts over on top of a run's history: a run with metrics but no usable checkpoint
+    (`checkpoints/` gone, `latest` naming a missing folder or one outside `checkpoints/`) is an error.
+    """
+    run_dir = Path(run_dir)
+    pointer = run_dir / "checkpoints" / "latest"
+    if pointer.exists():
+        name = pointer.read_text().strip()
+        folder = pointer.parent / name
+        if not name or Path(name).name != name:
+            raise ValueError(f"{pointer}: names {name!r}, not a checkpoint folder inside {pointer.parent}")
+        if not (folder / "state.pt").exists():
+            raise FileNotFoundError(f"{pointer}: names {name}, which holds no state.pt; nothing to resume from")
+        return folder
+    metrics = run_dir / "metrics.jsonl"
+    if metrics.exists() and metrics.read_text().strip():
+        raise FileNotFoundError(
+            f"{run_dir}: has logged metrics but no checkpoints/latest; resuming would start it over"
+        )
+    return None
+
+
 def load_checkpoint(folder: Path) -> tuple[dict[str, Any], Path | None]:
     """State (loaded with weights_only=True) of a checkpoint folder, and its replay snapshot's path if any."""
     state = torch.load(folder / "state.pt", weights_only=True)

@@ -29,9 +29,9 @@ from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_ra
 from distributed_irl.runtime.run_dir import (
     MetricsLogger,
     create_run_dir,
-    latest_checkpoint,
     load_checkpoint,
     load_run_config,
+    resume_checkpoint,
     save_checkpoint,
 )
 from distributed_irl.types import Weights
@@ -260,13 +260,14 @@ def train_serial(
     `on_log`, if given, gets every metrics line with the policy weights of that moment.
     Returns the run directory and the last metrics line.
     """
+    checkpoint = None
     if resume is not None:
         cfg = load_run_config(resume)
         run_dir = Path(resume)
+        checkpoint = resume_checkpoint(run_dir)  # before anything starts: a resume never starts over
     else:
         run_dir = create_run_dir(cfg)
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
-    checkpoint = latest_checkpoint(run_dir) if resume is not None else None
     if checkpoint is not None:
         state, replay_path = load_checkpoint(checkpoint)
         trainer.load_state_dict(state, replay_path)

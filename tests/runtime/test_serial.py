@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +82,33 @@ def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path
     for name, tensor in a["reward"]["net"].items():
         torch.testing.assert_close(b["reward"]["net"][name], tensor, rtol=0, atol=0)
     assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150, 200, 250, 300]  # nothing logged twice
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        ("missing_folder", "holds no state.pt"),
+        ("outside", "not a checkpoint folder inside"),
+        ("no_checkpoints", "no checkpoints/latest"),
+    ],
+)
+def test_resume_without_a_usable_checkpoint_fails_and_keeps_the_history(
+    tiny_cfg: Any, capsys: pytest.CaptureFixture[str], damage: str, message: str
+) -> None:
+    run_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "train.iterations=100", "train.name=damaged"), progress=False)
+    pointer = run_dir / "checkpoints" / "latest"
+    if damage == "missing_folder":
+        pointer.write_text("iter-000000999\n")
+    elif damage == "outside":
+        (run_dir / "elsewhere").mkdir()
+        pointer.write_text("../elsewhere\n")
+    else:
+        shutil.rmtree(run_dir / "checkpoints")
+    history = (run_dir / "metrics.jsonl").read_text()
+    assert main(["train", "--resume", str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert (run_dir / "metrics.jsonl").read_text() == history  # nothing retrained, nothing rewritten
 
 
 def test_cli_train_and_resume(tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
