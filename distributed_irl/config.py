@@ -416,6 +416,7 @@ class ExperimentConfig:
     """Root seed; every component derives its own from it."""
 
     def __post_init__(self) -> None:
+        _check(0 <= self.seed < 2**63, "seed", "must be in [0, 2**63)")
         _check_scene_names(self)
 
 

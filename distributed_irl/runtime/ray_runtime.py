@@ -36,8 +36,6 @@ from tqdm import tqdm
 from distributed_irl.actors.replay import InsertReceipt, ReplayBuffer
 from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.data.demos import load_demos
-from distributed_irl.data.scenes import load_scene
 from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
 from distributed_irl.runtime.run_dir import (
     MetricsLogger,
@@ -51,6 +49,7 @@ from distributed_irl.runtime.run_dir import (
 from distributed_irl.runtime.serial import (
     make_reward_learner,
     make_sac_learner,
+    prepare_inputs,
     replay_kwargs,
     run_seeds,
     worker_kwargs,
@@ -249,10 +248,7 @@ class RayTrainer:
         self.progress = progress
         rt = cfg.runtime
         self.irl = cfg.train.algo != "sac_handcrafted"
-        # Build the caches here once, so actors only read them.
-        load_scene(cfg.env.scene, cfg.data)
-        if self.irl:
-            load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+        prepare_inputs(cfg)  # the caches are built here once, so actors only read them
         seeds = run_seeds(cfg)
         self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
@@ -660,10 +656,9 @@ def train_ray(
     checkpoint = None
     if resume is not None:
         cfg = load_run_config(resume)
-        run_dir = Path(resume)
-        checkpoint = resume_checkpoint(run_dir)  # before anything starts: a resume never starts over
-    else:
-        run_dir = create_run_dir(cfg)
+        checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
+    prepare_inputs(cfg)  # bad data fails here, before a run directory exists
+    run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
     started = connect(cfg, mode)
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)

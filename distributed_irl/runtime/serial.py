@@ -24,6 +24,7 @@ from distributed_irl.actors.replay import ReplayBuffer
 from distributed_irl.actors.rollout import ACTION_DIM, RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.demos import load_demos
+from distributed_irl.data.scenes import load_scene
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_rate_limits
 from distributed_irl.runtime.run_dir import (
@@ -249,6 +250,17 @@ class SerialTrainer:
         return line
 
 
+def prepare_inputs(cfg: ExperimentConfig) -> None:
+    """Read (and on first use cache) the scene and, for the IRL methods, the expert demonstrations.
+
+    Called before a run directory is made, so bad data fails with nothing written; afterwards every
+    actor only reads the caches.
+    """
+    load_scene(cfg.env.scene, cfg.data)
+    if cfg.train.algo != "sac_handcrafted":
+        load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+
+
 def train_serial(
     cfg: ExperimentConfig,
     resume: Path | None = None,
@@ -263,10 +275,9 @@ def train_serial(
     checkpoint = None
     if resume is not None:
         cfg = load_run_config(resume)
-        run_dir = Path(resume)
-        checkpoint = resume_checkpoint(run_dir)  # before anything starts: a resume never starts over
-    else:
-        run_dir = create_run_dir(cfg)
+        checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
+    prepare_inputs(cfg)  # bad data fails here, before a run directory exists
+    run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
     if checkpoint is not None:
         state, replay_path = load_checkpoint(checkpoint)

@@ -111,6 +111,22 @@ def test_resume_without_a_usable_checkpoint_fails_and_keeps_the_history(
     assert (run_dir / "metrics.jsonl").read_text() == history  # nothing retrained, nothing rewritten
 
 
+@pytest.mark.parametrize(
+    ("override", "message"), [("seed=-1", "seed: must be in"), ("data.ucy_dir=no/such/dir", "no/such/dir")]
+)
+def test_bad_input_fails_before_a_run_directory_exists(
+    tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str], override: str, message: str
+) -> None:
+    overrides = [o for o in tiny_cfg.overrides("train.name=bad") if not o.startswith("data.cache_dir")]
+    args = ["train", "--mode", "serial", "--config", str(REPO / "configs" / "quickstart.yaml"), *overrides, override]
+    if override.startswith("data."):
+        args.append(f"data.cache_dir={tmp_path / 'fresh_cache'}")  # nothing cached: the files must be read
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+
+
 def test_cli_train_and_resume(tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     args = ["train", "--mode", "serial", "--json", "--config", str(REPO / "configs" / "quickstart.yaml")]
     overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=120", "train.name=cli")
