@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ from distributed_irl.data.scenes import write_parquet_atomic
 from distributed_irl.eval.evaluate import Evaluator, PolicySpec
 from distributed_irl.eval.metrics import seed_means
 from distributed_irl.runtime.ray_runtime import actor_bundles, connect, train_ray
-from distributed_irl.runtime.run_dir import load_run_config, write_text_atomic
+from distributed_irl.runtime.run_dir import latest_checkpoint, load_run_config, write_text_atomic
 from distributed_irl.runtime.serial import train_serial
 from distributed_irl.sweep_config import VALIDATION_METRICS, SweepConfig
 from distributed_irl.types import Weights
@@ -95,6 +96,8 @@ def run_trial(params: dict[str, Any], sweep: SweepConfig, runs_dir: str) -> None
     """One trial: the training function of `train`, reporting every metrics line to Tune."""
     name = f"trial-{tune.get_context().get_trial_id()}"
     run_dir = Path(runs_dir) / name
+    if (run_dir / "config.yaml").exists() and latest_checkpoint(run_dir) is None:
+        shutil.rmtree(run_dir)  # stopped before its first checkpoint: the restarted trial starts afresh
     resume = run_dir if (run_dir / "config.yaml").exists() else None  # a restarted trial continues
     cfg = load_run_config(run_dir) if resume is not None else sweep.trial_config(params, runs_dir, name)
     validator = (
