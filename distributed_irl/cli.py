@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -144,8 +145,9 @@ def cmd_render(args: argparse.Namespace) -> None:
 
     from distributed_irl.data.scenes import load_scene
     from distributed_irl.envs.crowd_nav import CrowdNavEnv
-    from distributed_irl.envs.render import write_video
+    from distributed_irl.envs.render import check_video_path, write_video
 
+    check_video_path(args.out)  # before any work
     policy = None
     if args.run is not None:
         from distributed_irl.runtime.run_dir import load_policy
@@ -194,6 +196,29 @@ def cmd_render(args: argparse.Namespace) -> None:
         "num_collisions": info["num_collisions"],
     }
     _print(result, args.json, lambda r: f"wrote {r['out']} ({r['steps']} steps, reached goal: {r['reached_goal']})")
+
+
+def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
+    """An argparse type: a number of `kind` above `low` (strict) or at least `low`."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or (value <= low if strict else value < low):
+            bound = f"> {low:g}" if strict else f">= {low:g}"
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if kind is int else 'a number'} {bound}, got {text!r}"
+            )
+        return value
+
+    return parse
+
+
+_POSITIVE_INT = _number(int, 0, strict=True)
+_COUNT = _number(int, 0, strict=False)
+_SECONDS = _number(float, 0, strict=True)
 
 
 def _worker_counts(text: str) -> list[int]:
@@ -411,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     render = commands.add_parser("render", help="write a video of one episode (MP4 or GIF)")
     render.add_argument("--scene", required=True, help="scene name")
-    render.add_argument("--pedestrian", type=int, required=True, help="index of the replaced pedestrian")
+    render.add_argument("--pedestrian", type=_COUNT, required=True, help="index of the replaced pedestrian")
     render.add_argument("--out", required=True, help="output file, .mp4 or .gif")
     render.add_argument(
         "--run", default=None, help="drive the agent with this run's trained policy (default: ground truth)"
@@ -440,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--mode", choices=["local", "cluster"], default="local", help="start a local Ray or join one")
     evaluate.add_argument(
-        "--workers", type=int, default=None, help="evaluation actors (default: runtime.num_rollout_workers)"
+        "--workers", type=_POSITIVE_INT, default=None, help="evaluation actors (default: runtime.num_rollout_workers)"
     )
     evaluate.add_argument("--json", action="store_true", help="print the summaries as JSON (no progress bar)")
     evaluate.set_defaults(func=cmd_evaluate)
@@ -478,15 +503,17 @@ def build_parser() -> argparse.ArgumentParser:
         dest="bench_command", required=True, metavar="SUBCOMMAND"
     )
     bench_env = bench.add_parser("env", help="env steps per second on one core, one env and a vector")
-    bench_env.add_argument("--num-envs", type=int, default=64, help="vector size (default 64)")
-    bench_env.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    bench_env.add_argument("--num-envs", type=_POSITIVE_INT, default=64, help="vector size (default 64)")
+    bench_env.add_argument("--seconds", type=_SECONDS, default=3.0, help="time per measurement")
     _finish(bench_env, cmd_bench_env)
     bench_learner = bench.add_parser("learner", help="SAC and reward updates per second on one core (paper sizes)")
-    bench_learner.add_argument("--seconds", type=float, default=5.0, help="time per measurement")
+    bench_learner.add_argument("--seconds", type=_SECONDS, default=5.0, help="time per measurement")
     _finish(bench_learner, cmd_bench_learner)
     bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
-    bench_system.add_argument("--iterations", type=int, default=3000, help="budget of each run (default 3000)")
-    bench_system.add_argument("--warmup-steps", type=int, default=1000, help="warm-up of each run (default 1000)")
+    bench_system.add_argument(
+        "--iterations", type=_POSITIVE_INT, default=3000, help="budget of each run (default 3000)"
+    )
+    bench_system.add_argument("--warmup-steps", type=_COUNT, default=1000, help="warm-up of each run (default 1000)")
     bench_system.add_argument(
         "--workers",
         type=_worker_counts,
@@ -499,10 +526,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # `--scenes a b key=value`: argparse gives the override to --scenes; it belongs to the overrides.
+    for name in ("scenes", "scene"):
+        values = getattr(args, name, None)
+        if isinstance(values, list) and hasattr(args, "overrides"):
+            args.overrides = [*(v for v in values if "=" in v), *args.overrides]
+            setattr(args, name, [v for v in values if "=" not in v])
+            if not getattr(args, name):
+                parser.error(f"--{name} needs at least one scene name")
     try:
         args.func(args)
-    except (CommandError, ConfigError, VspFormatError, FileNotFoundError, FileExistsError, KeyError, ValueError) as exc:
+    except (CommandError, ConfigError, VspFormatError, OSError, KeyError, ValueError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"distributed-irl: error: {message}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -282,6 +283,11 @@ class IRLConfig:
     longer biases the agent toward or away from ending its episode. ReplayIRL only: det-MEDIRL's loss does
     not learn R(absorbing), so it ignores this key."""
 
+    sac_reward: Literal["r", "log_d"] = "r"
+    """What SAC maximises (ReplayIRL): R_theta(s) itself (the paper), or log D(s) = log sigmoid(R_theta(s)), the
+    state-only discriminator's log-probability that s is an expert's (GAIL's form). log D is at most 0, so
+    ending the episode at the goal never costs reward; use it with irl.absorbing=false."""
+
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "irl.hidden_sizes", "needs positive sizes")
         _check(self.lr > 0, "irl.lr", "must be > 0")
@@ -517,52 +523,100 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading 1e-5 (exponent, no dot) as a float as YAML 1.2 does, not as a string."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def yaml_load(text: str, source: str | None = None) -> Any:
+    """Safe-load YAML text (every config, override and sweep file goes through here).
+
+    With `source` (a file name), invalid YAML is a one-line ConfigError naming the file and line.
+    """
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        if source is None:
+            raise
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{source}{where}: invalid YAML ({getattr(exc, 'problem', None) or exc})") from None
+
+
+def _leaf_keys(tree: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted paths of every leaf of a YAML tree (a mapping's keys, recursively)."""
+    out = []
+    for k, v in tree.items():
+        dotted = f"{prefix}.{k}" if prefix else str(k)
+        out.extend(_leaf_keys(v, dotted) if isinstance(v, dict) and v else [dotted])
+    return out
+
+
+def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any], dict[str, str]]:
+    """The merged tree of a file and its `defaults:` parents, and for each leaf key the file that set it."""
+    if path.resolve() in chain:
+        cycle = " -> ".join(str(p) for p in (*chain, path.resolve()))
+        raise ConfigError(f"{path}: `defaults:` cycle ({cycle})")
     try:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
-    try:
-        tree = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{where}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
+    tree = yaml_load(text, str(path)) or {}
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}: the top level must be a mapping")
+    sources = dict.fromkeys(_leaf_keys({k: v for k, v in tree.items() if k != "defaults"}), str(path))
     # `defaults: other.yaml` lets a preset extend another file (paths relative to this one).
     parent = tree.pop("defaults", None)
     if parent is not None:
-        tree = _merge(_read_yaml(path.parent / str(parent)), tree)
-    return tree
+        parent_tree, parent_sources = _read_yaml(path.parent / str(parent), (*chain, path.resolve()))
+        tree = _merge(parent_tree, tree)
+        sources = {**parent_sources, **sources}
+    return tree, sources
+
+
+def _blame(message: str, sources: dict[str, str], default: str) -> str:
+    """Prefix a ConfigError message ("key: what") with the file or override that set the key."""
+    key = re.sub(r"\[\d+\]", "", message.split(": ", 1)[0])
+    parts = key.split(".")
+    for n in range(len(parts), 0, -1):
+        source = sources.get(".".join(parts[:n]))
+        if source is not None:
+            return f"{source}: {message}"
+    return f"{default}: {message}"
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
     """Load an `ExperimentConfig` from a YAML file plus `key.sub=value` overrides.
 
-    Values not given keep the dataclass defaults. Raises ConfigError naming the key and file.
+    Values not given keep the dataclass defaults. Raises ConfigError naming the key and the file
+    (or the override) that set it.
     """
     tree: dict[str, Any] = {}
-    source = "<defaults>"
+    sources: dict[str, str] = {}
     if path is not None:
-        source = str(path)
-        tree = _read_yaml(Path(path))
-    defaults = config_to_dict(ExperimentConfig())
-    tree = _merge(defaults, tree)
+        tree, sources = _read_yaml(Path(path))
+    tree = _merge(config_to_dict(ExperimentConfig()), tree)
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r}: expected key=value")
-        dotted, raw = item.split("=", 1)
+        dotted, sep, raw = item.partition("=")
+        dotted = dotted.strip()
+        if not sep or not dotted or "" in dotted.split("."):
+            raise ConfigError(f"override {item!r}: expected key=value, such as train.iterations=1000")
         try:
-            value = yaml.safe_load(raw) if raw else ""
+            value = yaml_load(raw) if raw else ""
         except yaml.YAMLError:
             value = raw
-        _set_dotted(tree, dotted.strip(), value)
-        source = f"{source} (with overrides)" if "overrides" not in source else source
+        _set_dotted(tree, dotted, value)
+        sources[dotted] = f"override {item!r}"
     try:
         return _build(ExperimentConfig, tree, "")
     except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+        raise ConfigError(_blame(str(exc), sources, str(path) if path is not None else "<defaults>")) from None
 
 
 def save_config(cfg: ExperimentConfig, path: str | Path) -> None:

@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from distributed_irl.config import ConfigError, ExperimentConfig, load_config
+from distributed_irl.config import ConfigError, ExperimentConfig, load_config, yaml_load
 
 DISTRIBUTIONS = ("grid", "choice", "uniform", "loguniform")
 SCHEDULERS = ("fifo", "asha")
@@ -137,7 +137,9 @@ def _dimension(path: Path, key: str, spec: Any, base: str, overrides: list[str])
         try:
             load_config(base, [*overrides, f"{key}={_yaml_value(value)}"])
         except ConfigError as exc:
-            reason = str(exc).rsplit("(with overrides): ", 1)[-1]
+            reason = str(exc)
+            if reason.startswith("override "):  # "override 'k=v': k: what" -> "what"
+                reason = reason.split("': ", 1)[-1]
             raise _fail(path, where, reason.removeprefix(f"{key}: ")) from None
     return Dimension(key, kind, tuple(values))
 
@@ -171,11 +173,10 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
     """Read and validate a sweep file; every error names the file and the key."""
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text())
+        text = path.read_text()
     except OSError as exc:
         raise FileNotFoundError(f"{path}: cannot read sweep file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    raw = yaml_load(text, str(path))
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected a mapping of sweep settings")
     unknown = sorted(set(raw) - _KEYS)

@@ -58,3 +58,46 @@ def test_cli_reports_config_errors_in_one_line(tmp_path: Path, capsys: pytest.Ca
     captured = capsys.readouterr()
     assert captured.out == ""
     assert captured.err.count("\n") == 1 and "data.cleaning.max_speed_mps" in captured.err and str(path) in captured.err
+
+
+def test_a_defaults_cycle_is_named(tmp_path: Path) -> None:
+    (tmp_path / "a.yaml").write_text("defaults: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("defaults: a.yaml\nseed: 1\n")
+    with pytest.raises(ConfigError, match=r"`defaults:` cycle \(.*a.yaml -> .*b.yaml -> .*a.yaml\)"):
+        load_config(tmp_path / "a.yaml")
+
+
+@pytest.mark.parametrize(
+    ("parent", "child", "blamed", "fragment"),
+    [
+        ("sac:\n  lrr: 0.1\n", "seed: 1\n", "parent.yaml", "sac.lrr: unknown key"),
+        ("sac:\n  lr: 0.1\n", "sac:\n  lr: -1\n", "child.yaml", "sac.lr: must be > 0"),
+        ("sac:\n  lr: -1\n", "seed: 1\n", "parent.yaml", "sac.lr: must be > 0"),
+    ],
+)
+def test_a_bad_key_is_blamed_on_the_file_that_set_it(
+    tmp_path: Path, parent: str, child: str, blamed: str, fragment: str
+) -> None:
+    (tmp_path / "parent.yaml").write_text(parent)
+    (tmp_path / "child.yaml").write_text("defaults: parent.yaml\n" + child)
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "child.yaml")
+    assert str(info.value) == f"{tmp_path / blamed}: {fragment}"
+
+
+@pytest.mark.parametrize("item", ["=5", "5", ".lr=1", "sac..lr=1"])
+def test_an_override_without_a_key_says_so(item: str) -> None:
+    with pytest.raises(ConfigError, match=f"override '{item}': expected key=value"):
+        load_config(None, [item])
+
+
+def test_an_override_is_blamed_by_name() -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(REPO / "configs" / "base.yaml", ["seed=2", "sac.lr=abc"])
+    assert str(info.value) == "override 'sac.lr=abc': sac.lr: expected a number, got 'abc'"
+
+
+def test_exponents_without_a_dot_are_numbers(tmp_path: Path) -> None:
+    """YAML 1.1 reads 1e-5 as a string; every config and sweep file reads it as the number it is."""
+    assert load_config(write(tmp_path, "sac:\n  lr: 1e-5\n")).sac.lr == 1e-5
+    assert load_config(None, ["irl.lr=2E-4"]).irl.lr == 2e-4

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -28,7 +28,8 @@ class SACLearner:
     """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}).
 
     With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
-    With `absorbing` (ReplayIRL with `irl.absorbing`), goal transitions also get the absorbing state's value.
+    With `absorbing` (ReplayIRL with `irl.absorbing`), goal transitions also get the absorbing state's value;
+    `sac_reward` is ReplayIRL's `irl.sac_reward`.
     """
 
     def __init__(
@@ -38,6 +39,7 @@ class SACLearner:
         irl_cfg: IRLConfig | None,
         seed: np.random.SeedSequence,
         absorbing: bool = False,
+        sac_reward: Literal["r", "log_d"] = "r",
     ) -> None:
         self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
         with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
@@ -45,6 +47,7 @@ class SACLearner:
         if self.reward_net is not None:
             self.reward_net.requires_grad_(False)
         self.absorbing = absorbing
+        self.sac_reward = sac_reward
         self.reward_version = -1
 
     @property
@@ -60,7 +63,8 @@ class SACLearner:
         if self.reward_net is None:
             return batch
         terminated = batch.terminated if self.absorbing else None
-        return batch._replace(reward=relabel_rewards(self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma))
+        rewards = relabel_rewards(self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma, self.sac_reward)
+        return batch._replace(reward=rewards)
 
     def update(self, batch: TransitionBatch) -> dict[str, float]:
         """Relabel with the current reward weights, then one SAC update."""

@@ -38,19 +38,24 @@ def relabel_rewards(
     next_obs: np.ndarray | torch.Tensor,
     terminated: np.ndarray | torch.Tensor | None = None,
     gamma: float = 0.0,
+    sac_reward: Literal["r", "log_d"] = "r",
 ) -> np.ndarray:
     """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient).
 
+    With `sac_reward="log_d"`, r_t = log sigmoid(R_theta(s_{t+1})) instead (`irl.sac_reward`).
     With `terminated` given (absorbing states on), a goal transition also gets
-    gamma / (1 - gamma) * R_theta(absorbing): the discounted value of staying in the absorbing
+    gamma / (1 - gamma) * r(absorbing): the discounted value of staying in the absorbing
     state for ever, so that the TD target, which does not bootstrap past the goal, still sees it.
     """
     with torch.no_grad():
         obs = torch.tensor(next_obs, dtype=torch.float32)  # a copy: Ray's arrays are read-only
+        if terminated is not None:  # one forward pass for the batch and the absorbing state (a row at the end)
+            obs = torch.cat([obs, absorbing_state(obs.shape[1])])
+        rewards = reward_net(obs)
+        if sac_reward == "log_d":
+            rewards = torch.nn.functional.logsigmoid(rewards)
         if terminated is None:
-            return reward_net(obs).numpy()
-        # One forward pass for the batch and the absorbing state (a row appended at the end).
-        rewards = reward_net(torch.cat([obs, absorbing_state(obs.shape[1])]))
+            return rewards.numpy()
         done = torch.tensor(terminated, dtype=torch.bool)  # a copy, as above
         return (rewards[:-1] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * rewards[-1]).numpy()
 

@@ -133,6 +133,12 @@ def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.
     homography = load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography)
     tracks, segments = _read_tracks(scene_cfg, data_cfg, homography)
     kept, removed = clean_tracks(tracks, scene_cfg.roi, data_cfg.cleaning, data_cfg.fps)
+    if not kept:
+        why = ", ".join(f"{rule} {count}" for rule, count in removed.items() if count) or "the files hold none"
+        raise ValueError(
+            f"scene {name!r}: no pedestrian is left after cleaning ({len(tracks)} read; removed: {why});"
+            f" check data.scenes.{name}.roi, its homography and data.cleaning"
+        )
     columns: dict[str, list[np.ndarray]] = {
         k: [] for k in ("pedestrian_index", "pedestrian_id", "frame", "x", "y", "vx", "vy")
     }

@@ -29,6 +29,8 @@ from distributed_irl.data.vsp import Spline
 
 IMAGE_WIDTH_PX = 720
 IMAGE_HEIGHT_PX = 576
+MAX_HOMOGRAPHY_CONDITION = 1e10
+"""A pixel-to-metre matrix conditioned worse than this is singular in practice (the UCY ones: about 4e3)."""
 
 
 def load_homography(path: str | Path) -> np.ndarray:
@@ -39,6 +41,16 @@ def load_homography(path: str | Path) -> np.ndarray:
         raise ValueError(f"{path}: cannot read a 3x3 homography ({exc})") from None
     if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
         raise ValueError(f"{path}: expected a finite 3x3 matrix, got shape {matrix.shape}")
+    condition = np.linalg.cond(matrix)
+    if not condition < MAX_HOMOGRAPHY_CONDITION:  # also catches an infinite condition (rank < 3)
+        raise ValueError(
+            f"{path}: singular homography (rank {np.linalg.matrix_rank(matrix)}, condition number {condition:.3g}):"
+            " it cannot map pixels to distinct points in metres"
+        )
+    corners = np.array([[r, c, 1.0] for r in (0, IMAGE_HEIGHT_PX) for c in (0, IMAGE_WIDTH_PX)])
+    w = corners @ matrix[2]
+    if not (np.all(w > 0) or np.all(w < 0)):
+        raise ValueError(f"{path}: the homography sends part of the {IMAGE_WIDTH_PX}x{IMAGE_HEIGHT_PX} image to infinity")
     return matrix
 
 

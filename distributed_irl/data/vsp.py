@@ -16,6 +16,13 @@ class VspFormatError(ValueError):
     """A .vsp file does not follow the format; the message is `file:line: what is wrong`."""
 
 
+MAX_FRAME = 25 * 3600 * 6
+"""Largest frame number accepted: 6 hours of 25 fps video (UCY's longest file has 9,000 frames). A typo
+beyond it would make a scene of days, and gigabytes of dense tracks."""
+MAX_PIXEL = 1e5
+"""Largest |x| or |y| accepted, in pixels (the frames are 720x576): anything beyond is a typo."""
+
+
 @dataclass(frozen=True)
 class Spline:
     """One annotated pedestrian: control points in vsp pixels (origin at the image centre, y up).
@@ -64,6 +71,18 @@ class _Lines:
     def error(self, message: str, line: int | None = None) -> VspFormatError:
         return VspFormatError(f"{self.path}:{line if line is not None else self.index}: {message}")
 
+    def lines_left(self) -> int:
+        return len(self.lines) - self.index
+
+    def count(self, what: str, lines_each: int) -> int:
+        """A non-negative count of items that take `lines_each` lines each, bounded by the lines left."""
+        (value,) = self.ints(what, 1)
+        if value < 0:
+            raise self.error(f"negative {what}: {value}")
+        if value * lines_each > self.lines_left():
+            raise self.error(f"{what} is {value}, but only {self.lines_left()} line(s) follow")
+        return value
+
     def at_end(self) -> bool:
         return all(not line.strip() for line in self.lines[self.index :])
 
@@ -103,7 +122,7 @@ class _Lines:
 
 
 def _parse_spline(cursor: _Lines, number: int) -> Spline:
-    (num_points,) = cursor.ints(f"the control-point count of spline {number}", 1)
+    num_points = cursor.count(f"the control-point count of spline {number}", 1)
     if num_points < 2:
         raise cursor.error(f"spline {number} has {num_points} control point(s); at least 2 are needed")
     rows = np.empty((num_points, 4), dtype=np.float64)
@@ -120,6 +139,10 @@ def _parse_spline(cursor: _Lines, number: int) -> Spline:
             raise cursor.error(f"non-numeric value in control point of spline {number}: {' '.join(fields)!r}") from None
         if not np.all(np.isfinite((x, y, gaze))):
             raise cursor.error(f"non-finite value in control point of spline {number}")
+        if max(abs(x), abs(y)) > MAX_PIXEL:
+            raise cursor.error(f"spline {number}: position ({x:g}, {y:g}) px lies beyond +-{MAX_PIXEL:g} px")
+        if not 0 <= frame <= MAX_FRAME:
+            raise cursor.error(f"spline {number}: frame {frame} outside [0, {MAX_FRAME}] (6 h at 25 fps)")
         if k > 0 and frame <= rows[k - 1, 2]:
             raise cursor.error(f"spline {number}: frame {frame} does not increase (previous {int(rows[k - 1, 2])})")
         rows[k] = (x, y, frame, gaze)
@@ -127,9 +150,9 @@ def _parse_spline(cursor: _Lines, number: int) -> Spline:
 
 
 def _parse_obstacles(cursor: _Lines) -> tuple[np.ndarray, tuple[CylinderObstacle, ...]]:
-    (num_lines,) = cursor.ints("the number of line obstacles", 1)
+    num_lines = cursor.count("the number of line obstacles", 1)
     segments = np.array([cursor.floats("a line obstacle (x1 y1 x2 y2 type)", 5) for _ in range(num_lines)])
-    (num_cylinders,) = cursor.ints("the number of cylinder obstacles", 1)
+    num_cylinders = cursor.count("the number of cylinder obstacles", 3)
     cylinders = []
     for _ in range(num_cylinders):
         cx, cy = cursor.floats("a cylinder centre (cx cy)", 2, parens=True)
@@ -154,9 +177,7 @@ def parse_vsp(path: str | Path) -> VspFile:
     except OSError as exc:
         raise VspFormatError(f"{path}: cannot read ({exc.strerror})") from None
     cursor = _Lines(path, text)
-    (num_splines,) = cursor.ints("the number of splines", 1)
-    if num_splines < 0:
-        raise cursor.error("negative number of splines")
+    num_splines = cursor.count("the number of splines", 3)  # a count line and at least 2 points each
     splines = tuple(_parse_spline(cursor, i + 1) for i in range(num_splines))
     segments: np.ndarray = np.zeros((0, 5))
     cylinders: tuple[CylinderObstacle, ...] = ()

@@ -99,20 +99,32 @@ class SceneRenderer:
         self.trail = []
 
 
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
+def check_video_path(path: str | Path) -> Path:
+    """The output path of a video, refused up front unless it ends in .mp4 or .gif."""
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"{path}: unsupported video format {path.suffix!r} (use .mp4 or .gif)")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder; name the video file")
+    return path
+
+
 def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float) -> Path:
     """Write RGB frames as MP4 (OpenCV, mp4v) or GIF (Pillow), chosen by the file suffix."""
-    path = Path(path)
+    path = check_video_path(path)
     if not frames:
         raise ValueError(f"{path}: no frames to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    suffix = path.suffix.lower()
-    if suffix == ".gif":
+    if path.suffix.lower() == ".gif":
         from PIL import Image
 
         images = [Image.fromarray(f) for f in frames]
         images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    elif suffix == ".mp4":
+    else:
         height, width = frames[0].shape[:2]
         writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (width, height))
         if not writer.isOpened():
@@ -120,7 +132,5 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float) -> P
         for f in frames:
             writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
         writer.release()
-    else:
-        raise ValueError(f"{path}: unsupported video format {path.suffix!r} (use .mp4 or .gif)")
     tmp.replace(path)
     return path

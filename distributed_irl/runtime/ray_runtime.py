@@ -44,6 +44,7 @@ from distributed_irl.runtime.run_dir import (
     load_checkpoint,
     load_run_config,
     resume_checkpoint,
+    run_dir_path,
     save_checkpoint,
 )
 from distributed_irl.runtime.serial import (
@@ -248,7 +249,6 @@ class RayTrainer:
         self.progress = progress
         rt = cfg.runtime
         self.irl = cfg.train.algo != "sac_handcrafted"
-        prepare_inputs(cfg)  # the caches are built here once, so actors only read them
         seeds = run_seeds(cfg)
         self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
@@ -653,18 +653,20 @@ def train_ray(
 
     `on_log`, if given, gets every metrics line with the latest published policy weights.
     """
-    checkpoint = None
+    checkpoint, restored = None, None
     if resume is not None:
         cfg = load_run_config(resume)
         checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
-    prepare_inputs(cfg)  # bad data fails here, before a run directory exists
+        restored = load_checkpoint(checkpoint) if checkpoint is not None else None  # a damaged file fails here
+    else:
+        run_dir_path(cfg)  # a runs_dir that cannot hold the run fails before any work
+    prepare_inputs(cfg)  # bad data fails here, before a run directory exists; actors then only read the caches
     run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
     started = connect(cfg, mode)
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)
-        if checkpoint is not None:
-            state, replay_path = load_checkpoint(checkpoint)
-            trainer.load_state_dict(state, replay_path)
+        if checkpoint is not None and restored is not None:
+            trainer.load_state_dict(*restored)
             trainer.event("resumed", checkpoint=checkpoint.name, pid=os.getpid())
         logger = MetricsLogger(
             run_dir,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -61,10 +62,25 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+def run_dir_path(cfg: ExperimentConfig) -> Path:
+    """Where `create_run_dir` will put the run: `train.runs_dir/train.name` (checked to be creatable)."""
+    name = cfg.train.name or f"{cfg.train.algo}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    runs_dir = Path(cfg.train.runs_dir)
+    for parent in (runs_dir, *runs_dir.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise NotADirectoryError(f"train.runs_dir: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK):
+                raise PermissionError(f"train.runs_dir: cannot write in {parent}")
+            break
+    if name != Path(name).name or name in ("", ".", ".."):
+        raise ValueError(f"train.name: {name!r} must be a plain folder name")
+    return runs_dir / name
+
+
 def create_run_dir(cfg: ExperimentConfig) -> Path:
     """Make `runs/<name>/` with config.yaml and run.json; refuses to reuse a directory that holds a run."""
-    name = cfg.train.name or f"{cfg.train.algo}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-    run_dir = Path(cfg.train.runs_dir) / name
+    run_dir = run_dir_path(cfg)
     if (run_dir / "config.yaml").exists():
         raise FileExistsError(
             f"{run_dir}: already holds a run; continue it with --resume {run_dir} or pick another train.name"
@@ -187,9 +203,25 @@ def resume_checkpoint(run_dir: str | Path) -> Path | None:
     return None
 
 
+def _load_state(path: Path) -> dict[str, Any]:
+    """A state.pt this project wrote (loaded with weights_only=True), or a one-line error naming the file."""
+    try:
+        state = torch.load(path, weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such checkpoint file") from None
+    except pickle.UnpicklingError:  # weights_only=True refused an object that is not plain tensors and containers
+        raise ValueError(f"{path}: refused: not a plain weights file (loaded with weights_only=True)") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a truncated or foreign file
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{path}: not a readable checkpoint ({reason[:160]})") from None
+    if not isinstance(state, dict) or "sac" not in state or "policy" not in state.get("sac", {}):
+        raise ValueError(f"{path}: not a checkpoint of this project (no SAC policy in it)")
+    return state
+
+
 def load_checkpoint(folder: Path) -> tuple[dict[str, Any], Path | None]:
     """State (loaded with weights_only=True) of a checkpoint folder, and its replay snapshot's path if any."""
-    state = torch.load(folder / "state.pt", weights_only=True)
+    state = _load_state(folder / "state.pt")
     replay_path = folder / "replay.arrow"
     return state, (replay_path if replay_path.exists() else None)
 
@@ -202,9 +234,15 @@ def load_policy(
     folder = Path(checkpoint) if checkpoint is not None else latest_checkpoint(run_dir)
     if folder is None or not (folder / "state.pt").exists():
         raise FileNotFoundError(f"{run_dir}: no checkpoint to load a policy from")
-    state = torch.load(folder / "state.pt", weights_only=True)
+    state = _load_state(folder / "state.pt")
     sac = cfg.sac
     policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
-    policy.load_state_dict(state["sac"]["policy"])
+    try:
+        policy.load_state_dict(state["sac"]["policy"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        reason = str(exc).strip().splitlines()[0]
+        raise ValueError(
+            f"{folder / 'state.pt'}: its policy does not fit {run_dir}/config.yaml ({reason[:160]})"
+        ) from None
     policy.eval()
     return cfg, policy

@@ -33,6 +33,7 @@ from distributed_irl.runtime.run_dir import (
     load_checkpoint,
     load_run_config,
     resume_checkpoint,
+    run_dir_path,
     save_checkpoint,
 )
 from distributed_irl.types import Weights
@@ -57,8 +58,10 @@ def run_seeds(cfg: ExperimentConfig) -> RunSeeds:
 
 def make_sac_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> SACLearner:
     irl = cfg.irl if cfg.train.algo != "sac_handcrafted" else None
-    absorbing = cfg.train.algo == "replay_irl" and cfg.irl.absorbing  # det-MEDIRL does not learn R(absorbing)
-    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac, absorbing=absorbing)
+    replay_irl = cfg.train.algo == "replay_irl"
+    absorbing = replay_irl and cfg.irl.absorbing  # det-MEDIRL does not learn R(absorbing)
+    sac_reward = cfg.irl.sac_reward if replay_irl else "r"
+    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac, absorbing=absorbing, sac_reward=sac_reward)
 
 
 def make_reward_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> RewardLearner | None:
@@ -272,16 +275,18 @@ def train_serial(
     `on_log`, if given, gets every metrics line with the policy weights of that moment.
     Returns the run directory and the last metrics line.
     """
-    checkpoint = None
+    restored = None
     if resume is not None:
         cfg = load_run_config(resume)
         checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
+        restored = load_checkpoint(checkpoint) if checkpoint is not None else None  # a damaged file fails here
+    else:
+        run_dir_path(cfg)  # a runs_dir that cannot hold the run fails before any work
     prepare_inputs(cfg)  # bad data fails here, before a run directory exists
     run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
-    if checkpoint is not None:
-        state, replay_path = load_checkpoint(checkpoint)
-        trainer.load_state_dict(state, replay_path)
+    if restored is not None:
+        trainer.load_state_dict(*restored)
     logger = MetricsLogger(
         run_dir,
         resume_iteration=trainer.iteration if resume is not None else None,

@@ -139,6 +139,21 @@ def test_absorbing_relabel_adds_the_discounted_absorbing_value_at_the_goal() -> 
     np.testing.assert_array_equal(relabel_rewards(net, next_obs), plain)
 
 
+def test_log_d_relabel_is_the_discriminator_log_probability_and_never_positive() -> None:
+    net = RewardNet(3, (4,))
+    with torch.no_grad():
+        net.net[-1].bias.fill_(5.0)  # a reward well above 0 on every state: log D stays below 0 all the same
+    next_obs = np.eye(3, dtype=np.float32)
+    plain = relabel_rewards(net, next_obs)
+    log_d = relabel_rewards(net, next_obs, sac_reward="log_d")
+    np.testing.assert_allclose(log_d, -np.log1p(np.exp(-plain)), rtol=1e-6)  # log sigmoid(R)
+    assert np.all(plain > 0) and np.all(log_d < 0)
+    # With absorbing states the absorbing value is transformed the same way.
+    with_goal = relabel_rewards(net, next_obs, np.array([True, False, False]), 0.99, sac_reward="log_d")
+    absorbing = relabel_rewards(net, np.zeros((1, 3), np.float32), sac_reward="log_d")[0]
+    np.testing.assert_allclose(with_goal, log_d + np.array([99 * absorbing, 0, 0]), rtol=1e-5)
+
+
 @pytest.mark.parametrize("density", ["current", "behaviour", "none"])
 def test_each_density_option_ranks_an_expert_state_above_a_replay_state(density: str) -> None:
     # Expert and replay episodes differ in feature 0 only; the replay's actions are near-deterministic

@@ -138,3 +138,51 @@ def test_cache_is_reused_and_keyed_by_config(data_cfg: DataConfig) -> None:
         ucy_dir=data_cfg.ucy_dir, cache_dir=data_cfg.cache_dir, cleaning=CleaningConfig(min_duration_s=3.0)
     )
     assert scene_cache_path("students003", other) != scene_cache_path("students003", data_cfg)
+
+
+@pytest.mark.parametrize(
+    ("matrix", "fragment"),
+    [
+        ("1 0 0\n0 1 0\n0 0 0\n", "singular homography (rank 2"),
+        ("1 2 3\n2 4 6\n0 0 1\n", "singular homography (rank 2"),
+        ("0.02 0 0\n0 0.02 0\n0.01 0 -1\n", "sends part of the 720x576 image to infinity"),
+        ("1 0 0\n0 1 0\n", "expected a finite 3x3 matrix"),
+    ],
+)
+def test_a_homography_that_cannot_be_right_is_refused(tmp_path: Path, matrix: str, fragment: str) -> None:
+    path = tmp_path / "H.txt"
+    path.write_text(matrix)
+    with pytest.raises(ValueError) as info:
+        load_homography(path)
+    assert str(info.value).startswith(f"{path}: ") and fragment in str(info.value)
+
+
+def _scene_files(tmp_path: Path, vsp: str, homography: str = "0.02 0 0\n0 0.02 0\n0 0 1\n") -> list[str]:
+    """A scene `mine` of its own: its vsp, a homography and the config overrides that register it."""
+    (tmp_path / "mine.vsp").write_text(vsp)
+    (tmp_path / "H.txt").write_text(homography)
+    return [
+        f"data.ucy_dir={tmp_path}",
+        f"data.cache_dir={tmp_path / 'cache'}",
+        "data.scenes.mine={vsp_files: [mine.vsp], homography: H.txt, image: none.png, roi: [0, 0, 20, 20]}",
+    ]
+
+
+def test_a_scene_left_without_pedestrians_fails_and_caches_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # One pedestrian, 4 s long: the 6 s minimum duration removes it.
+    overrides = _scene_files(tmp_path, "1\n2\n0 0 0 0\n100 0 100 0\n")
+    assert main(["data", "info", "--scenes", "mine", *overrides]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "scene 'mine': no pedestrian is left after cleaning" in err, err
+    assert "too_short 1" in err
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").rglob("*.parquet"))
+
+
+
+def test_overrides_after_scene_names_are_overrides(data_cfg: DataConfig, capsys: pytest.CaptureFixture[str]) -> None:
+    paths = [f"data.ucy_dir={data_cfg.ucy_dir}", f"data.cache_dir={data_cfg.cache_dir}"]
+    assert main(["data", "info", "--json", "--scenes", "students003", "data.cleaning.min_duration_s=30", *paths]) == 0
+    (stats,) = json.loads(capsys.readouterr().out)
+    assert stats["scene"] == "students003" and stats["removed"]["too_short"] > 25  # 30 s, not the default 6 s

@@ -64,7 +64,14 @@ def test_real_files_match_documented_counts() -> None:
 @pytest.mark.parametrize(
     ("text", "line", "fragment"),
     [
-        (GOOD.rsplit("\r\n", 2)[0] + "\r\n", 7, "file ends early"),  # truncated: last point missing
+        (GOOD.rsplit("\r\n", 2)[0] + "\r\n", 6, "is 2, but only 1 line(s) follow"),  # truncated: a point missing
+        (GOOD.replace("3 - Num", "1000000000000 - Num"), 2, "only 6 line(s) follow"),  # no allocation of TiBs
+        ("-1 - the number of splines\r\n", 1, "negative the number of splines"),
+        (GOOD.replace("10.000000 -20.000000 0 ", "10.000000 -20.000000 -5 "), 3, "frame -5 outside [0, 540000]"),
+        (GOOD.replace("1.000000 1.000000 110 0", "1.000000 1.000000 20000000 0"), 8, "frame 20000000 outside"),
+        (GOOD.replace("10.000000 -20.000000 0", "1e9 -20.000000 0"), 3, "beyond +-100000 px"),
+        (GOOD + "-1 - line obstacles\r\n", 9, "negative the number of line obstacles"),
+        (GOOD + "0 - line obstacles\r\n5 - cylinders\r\n", 10, "is 5, but only 0 line(s) follow"),
         (GOOD.replace("12.000000 -18.000000", "12.0O0000 -18.000000"), 4, "non-numeric"),
         (GOOD.replace("3 - Num", "4 - Num"), 6, "expected 4 values"),  # count says 4, the next block follows
         (GOOD.replace("12.000000 -18.000000 25", "12.000000 -18.000000 0"), 4, "does not increase"),

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import distributed_irl  # noqa: F401  (registers the env)
 from distributed_irl.algos.handcrafted import handcrafted_reward
+from distributed_irl.cli import main
 from distributed_irl.config import EnvConfig, ExperimentConfig, RewardConfig
 from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
@@ -221,6 +223,18 @@ def test_render_and_video(scene: Scene, experiment_cfg: ExperimentConfig, tmp_pa
     assert gif.stat().st_size > 1000
     with pytest.raises(ValueError, match="unsupported"):
         write_video(frames, tmp_path / "episode.avi", fps=25)
+
+
+def test_render_refuses_a_bad_output_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "episode.avi"
+    start = time.perf_counter()
+    assert main(["render", "--scene", "no_such_scene", "--pedestrian", "0", "--out", str(out)]) == 2
+    assert time.perf_counter() - start < 1.0  # refused before the scene (unknown here) is even looked up
+    assert (
+        capsys.readouterr().err.strip()
+        == f"distributed-irl: error: {out}: unsupported video format '.avi' (use .mp4 or .gif)"
+    )
+    assert not list(tmp_path.iterdir())
 
 
 def test_core_pedestrians_appear_and_disappear_as_in_the_data(scene: Scene, experiment_cfg: ExperimentConfig) -> None:

@@ -17,7 +17,7 @@ import pytest
 from distributed_irl.config import load_config
 from distributed_irl.runtime.ray_runtime import RayTrainer, actor_bundles, train_ray
 from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
-from distributed_irl.runtime.serial import train_serial
+from distributed_irl.runtime.serial import prepare_inputs, train_serial
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
@@ -160,6 +160,7 @@ def test_actors_fill_their_own_bundles_of_a_placement_group(ray_local: Any, tiny
     cfg = tiny_cfg(*SCHEDULE, "runtime.sac_cpus=0.5", "train.name=pg")
     bundles = [{"CPU": 0.5}, *actor_bundles(cfg)]
     assert bundles == [{"CPU": 0.5}, {"CPU": 0.25}, {"CPU": 0.5}, {"CPU": 0.25}]
+    prepare_inputs(cfg)  # what train_ray does before it makes a RayTrainer
     for specs, run_name in ((bundles, "pg"), ([{"CPU": 0.5}, {"CPU": 0.5}], "wrong")):
         group = placement_group(specs)
         ray.get(group.ready(), timeout=60)

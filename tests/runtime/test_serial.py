@@ -90,25 +90,56 @@ def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path
         ("missing_folder", "holds no state.pt"),
         ("outside", "not a checkpoint folder inside"),
         ("no_checkpoints", "no checkpoints/latest"),
+        ("empty_state", "not a readable checkpoint (EOFError)"),
+        ("truncated_state", "not a readable checkpoint"),
+        ("foreign_state", "not a checkpoint of this project (no SAC policy in it)"),
+        ("pickled_object", "refused: not a plain weights file"),
     ],
 )
-def test_resume_without_a_usable_checkpoint_fails_and_keeps_the_history(
+def test_a_damaged_checkpoint_is_one_line_and_keeps_the_history(
     tiny_cfg: Any, capsys: pytest.CaptureFixture[str], damage: str, message: str
 ) -> None:
     run_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "train.iterations=100", "train.name=damaged"), progress=False)
     pointer = run_dir / "checkpoints" / "latest"
-    if damage == "missing_folder":
-        pointer.write_text("iter-000000999\n")
-    elif damage == "outside":
-        (run_dir / "elsewhere").mkdir()
-        pointer.write_text("../elsewhere\n")
-    else:
-        shutil.rmtree(run_dir / "checkpoints")
-    history = (run_dir / "metrics.jsonl").read_text()
-    assert main(["train", "--resume", str(run_dir)]) == 2
+    state = run_dir / "checkpoints" / pointer.read_text().strip() / "state.pt"
+    damages = {
+        "missing_folder": lambda: pointer.write_text("iter-000000999\n"),
+        "outside": lambda: ((run_dir / "elsewhere").mkdir(), pointer.write_text("../elsewhere\n")),
+        "no_checkpoints": lambda: shutil.rmtree(run_dir / "checkpoints"),
+        "empty_state": lambda: state.write_bytes(b""),
+        "truncated_state": lambda: state.write_bytes(b"PK\x03\x04 truncated"),
+        "foreign_state": lambda: torch.save({"weights": torch.zeros(3)}, state),
+        "pickled_object": lambda: torch.save({"sac": {"policy": Path("not a tensor")}}, state),
+    }
+    damages[damage]()
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    commands = [["train", "--mode", "serial", "--resume", str(run_dir)]]
+    if damage.endswith(("_state", "_object")):
+        commands.append(["evaluate", "--run", str(run_dir), "--scenes", "students003"])
+    for args in commands:
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+        if damage.endswith(("_state", "_object")):
+            assert err.startswith(f"distributed-irl: error: {state}: ")
+    # Nothing retrained, nothing rewritten.
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+
+
+def test_a_runs_dir_that_is_a_file_fails_before_any_work(
+    tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "afile").write_text("not a folder")
+    args = [
+        "train",
+        "--mode",
+        "serial",
+        *tiny_cfg.overrides("train.name=x"),
+        f"train.runs_dir={tmp_path / 'afile' / 'runs'}",
+    ]
+    assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert message in err and len(err.splitlines()) == 1
-    assert (run_dir / "metrics.jsonl").read_text() == history  # nothing retrained, nothing rewritten
+    assert err == f"distributed-irl: error: train.runs_dir: {tmp_path / 'afile'} is a file, not a folder"
 
 
 @pytest.mark.parametrize(

@@ -193,3 +193,21 @@ def test_actors_trial_runs_the_ray_runtime_inside_its_placement_group(tmp_path: 
     assert table["iteration"][0] == 300 and table["error"].isna().all()
     state, _ = load_checkpoint(latest_checkpoint(run_dir))
     assert "rollout_steps" in state and state["workers"] == []  # the Ray runtime's checkpoint, not serial's
+
+
+def test_a_sweep_file_reads_exponents_as_numbers(tmp_path: Path, data_cfg: Any) -> None:
+    path = write_sweep(tmp_path, data_cfg.cache_dir, space={"irl.lr": {"loguniform": ["LOW", "HIGH"]}})
+    path.write_text(path.read_text().replace("LOW", "1e-5").replace("HIGH", "1e-3"))  # as a user types them
+    (dimension,) = load_sweep_config(path).space
+    assert dimension.key == "irl.lr" and dimension.values == (1e-5, 1e-3)
+    bad = write_sweep(tmp_path, data_cfg.cache_dir, space={"irl.lr": {"choice": ["abc"]}})
+    with pytest.raises(ValueError, match=r"space.irl.lr: expected a number, got 'abc'"):
+        load_sweep_config(bad)
+
+
+def test_invalid_yaml_in_a_sweep_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "sweep.yaml"
+    path.write_text("space:\n  irl.lr:\n    loguniform: [1e-5, 1e-3]\n    - 1\n")
+    assert main(["sweep", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"distributed-irl: error: {path}:4: invalid YAML") and len(err.splitlines()) == 1
