@@ -528,6 +528,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "mode", None) == "local":  # before anything imports Ray
+        from distributed_irl.runtime.local_ray import listen_on_loopback_only
+
+        listen_on_loopback_only()
     # `--scenes a b key=value`: argparse gives the override to --scenes; it belongs to the overrides.
     for name in ("scenes", "scene"):
         values = getattr(args, name, None)

@@ -193,7 +193,8 @@ def connect(cfg: ExperimentConfig, mode: str) -> bool:
     # Tune trials keep the working directory, so the configs' relative data paths resolve.
     env = {"env_vars": {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "RAY_CHDIR_TO_TRIAL_DIR": "0"}}
     if mode == "local":
-        # A fresh instance on this machine only: no dashboard, the node advertised on loopback.
+        # A fresh instance on this machine only: no dashboard, the node advertised on loopback (and, when
+        # LOOPBACK_ONLY_ENV was set before Ray was imported, every server bound to it).
         ray.init(
             address="local",
             num_cpus=cfg.runtime.num_cpus,

@@ -176,3 +176,49 @@ def test_actors_fill_their_own_bundles_of_a_placement_group(ray_local: Any, tiny
                     ray.get(use, timeout=120)
         finally:
             remove_placement_group(group)
+
+
+def _listening() -> set[str]:
+    """Every listening TCP socket of this machine as 'address:port' (from /proc/net/tcp and tcp6)."""
+    sockets = set()
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(name):
+            continue
+        for line in Path(name).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            if state == "0A":  # LISTEN
+                sockets.add(local)
+    return sockets
+
+
+def _is_loopback(local: str) -> bool:
+    address = local.split(":")[0]
+    ipv4_loopback = len(address) == 8 and address.endswith("7F")  # 127.x.x.x, little-endian hex
+    return ipv4_loopback or address in ("00000000000000000000000001000000", "0000000000000000FFFF00000100007F")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="reads Linux's /proc/net/tcp")
+def test_local_mode_listens_on_loopback_only(tmp_path: Path) -> None:
+    """A local-mode Ray (started the way the CLI starts it) opens no port beyond 127.0.0.1."""
+    before = _listening()
+    script = (
+        "import sys\n"
+        "from distributed_irl.runtime.local_ray import listen_on_loopback_only\n"
+        "assert listen_on_loopback_only()  # what the CLI does for --mode local, before Ray is imported\n"
+        "from distributed_irl.config import load_config\n"
+        "from distributed_irl.runtime.ray_runtime import connect\n"
+        "import ray\n"
+        "connect(load_config(None, ['runtime.num_cpus=1']), 'local')\n"
+        "ray.get(ray.remote(lambda: 1).remote())  # a worker process too\n"
+        "print('up', flush=True)\n"
+        "sys.stdin.readline()\n"
+        "ray.shutdown()\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "up"
+        opened = _listening() - before
+    finally:
+        child.communicate("\n", timeout=120)
+    assert opened  # Ray's servers are up
+    assert all(_is_loopback(local) for local in opened), sorted(opened)
