@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -229,6 +230,38 @@ def _worker_counts(text: str) -> list[int]:
     if not counts or min(counts) < 1:
         raise argparse.ArgumentTypeError(f"expected positive worker counts like 1,2,4, got {text!r}")
     return counts
+
+
+def cmd_bench_faults(args: argparse.Namespace) -> None:
+    from distributed_irl.runtime.faults import bench_faults
+
+    cfg = _config(args)
+    # Checkpoints often enough that the driver's kill has one to resume from; a metrics line per 1 %.
+    train = dataclasses.replace(
+        cfg.train,
+        iterations=args.iterations,
+        checkpoint_every=max(1, args.iterations // 10),
+        log_every=max(1, args.iterations // 100),
+        name=None,
+    )
+    result = bench_faults(dataclasses.replace(cfg, train=train), every_s=args.every_seconds)
+    _print(result, args.json, _faults_text)
+
+
+def _faults_text(result: dict[str, Any]) -> str:
+    periodic = result["worker_killed_periodically"]
+    lines = [
+        f"unfaulted: {result['clean']['wall_s']} s, completed {result['clean']['completed']}",
+        f"a worker killed every {periodic['every_s']:g} s ({periodic['kills']} kills): {periodic['wall_s']} s,"
+        f" slowdown {periodic['slowdown']:+.1%}, completed {periodic['completed']},"
+        f" {periodic['lost_transitions_per_kill']} transitions lost per kill (a chunk: {result['chunk_transitions']})",
+    ]
+    for f in result["faults"]:
+        lines.append(
+            f"  {f['fault']}: survived {f['survived']}, recovered in {f.get('recovery_s')} s,"
+            f" {f.get('lost_transitions')} transitions lost"
+        )
+    return "\n".join(lines)
 
 
 def cmd_bench_env(args: argparse.Namespace) -> None:
@@ -509,6 +542,16 @@ def build_parser() -> argparse.ArgumentParser:
     bench_learner = bench.add_parser("learner", help="SAC and reward updates per second on one core (paper sizes)")
     bench_learner.add_argument("--seconds", type=_SECONDS, default=5.0, help="time per measurement")
     _finish(bench_learner, cmd_bench_learner)
+    bench_faults = bench.add_parser(
+        "faults", help="local-mode trainings under SIGKILLs of each actor and of the driver: recovery and cost"
+    )
+    bench_faults.add_argument(
+        "--iterations", type=_POSITIVE_INT, default=6000, help="budget of each run (default 6000)"
+    )
+    bench_faults.add_argument(
+        "--every-seconds", type=_SECONDS, default=60.0, help="kill a rollout worker this often in the second run"
+    )
+    _finish(bench_faults, cmd_bench_faults)
     bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
     bench_system.add_argument(
         "--iterations", type=_POSITIVE_INT, default=3000, help="budget of each run (default 3000)"

@@ -81,6 +81,9 @@ class _RolloutWorker(RolloutWorker):
     rebuilt replay, always writes to the current one.
     """
 
+    def node_id(self) -> str:
+        return str(ray.get_runtime_context().get_node_id())
+
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
         chunk = self.collect(num_steps, random, weights)
         insert = ray.get(replay.add_chunk.remote(chunk.transitions))
@@ -126,6 +129,9 @@ class _SACLearner:
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
+
+    def node_id(self) -> str:
+        return str(ray.get_runtime_context().get_node_id())
 
     def settle(self) -> None:
         """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
@@ -174,6 +180,9 @@ class _RewardLearner:
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
+
+    def node_id(self) -> str:
+        return str(ray.get_runtime_context().get_node_id())
 
     def set_policy_weights(self, weights: Weights) -> None:
         self.learner.set_policy_weights(weights)
@@ -227,8 +236,9 @@ def _bundle_placements(cfg: ExperimentConfig) -> list[dict[str, Any]]:
     """
     bundles = actor_bundles(cfg)
     group = get_current_placement_group()
-    if group is None:
-        return [{} for _ in bundles]
+    if group is None:  # spread the workers over the nodes; the learners go where there is room
+        workers = cfg.runtime.num_rollout_workers
+        return [{"scheduling_strategy": "SPREAD"} if i < workers else {} for i in range(len(bundles))]
     specs = [{"CPU": float(spec.get("CPU", 0.0))} for spec in group.bundle_specs]
     offset = len(specs) - len(bundles)
     if offset < 0 or specs[offset:] != bundles:
@@ -391,6 +401,7 @@ class RayTrainer:
         for handle in (self.sac, self.reward, self.replay):
             if handle is not None:
                 ray.kill(handle, no_restart=True)
+        before = self.env_steps
         self._start_stateful_actors()
         folder = latest_checkpoint(self.run_dir)
         if folder is not None:
@@ -400,12 +411,31 @@ class RayTrainer:
             self.inserted = self.rollout_steps = self.sac_updates = self.reward_updates = 0
         self.sent_versions = [-1] * len(self.workers)  # the policy went back to the checkpoint's
         self.actor_rebuilds += 1
-        self.event("learners_restored", reason=reason, checkpoint=folder.name if folder else None)
+        self.event(
+            "learners_restored",
+            reason=reason,
+            checkpoint=folder.name if folder else None,
+            lost_transitions=before - self.env_steps,  # collected since the checkpoint: collected again
+        )
 
     # ------------------------------------------------------------------ the loop
 
+    def placement(self) -> dict[str, Any]:
+        """The node of each actor (the first 8 hex digits of its id): where the workers and learners run."""
+        actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
+        nodes = ray.get([w.node_id.remote() for w in self.workers] + [a.node_id.remote() for a in actors.values()])
+        short = [node[:8] for node in nodes]
+        here = str(ray.get_runtime_context().get_node_id())[:8]
+        return {
+            "driver": here,
+            "replay": here,  # pinned to the driver's node (its snapshots go to the run directory)
+            "workers": short[: len(self.workers)],
+            **dict(zip(actors, short[len(self.workers) :])),
+        }
+
     def run(self, logger: MetricsLogger) -> dict[str, Any]:
         cfg, rt, train = self.cfg, self.cfg.runtime, self.cfg.train
+        self.event("actors_placed", **self.placement())
         total = train.iterations
         bar = tqdm(
             total=total,
@@ -502,7 +532,8 @@ class RayTrainer:
                         failures[index] += 1
                         if failures[index] > rt.max_worker_restarts + 1:
                             raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
-                        self.event("worker_restarted", worker=index, error=type(exc).__name__)
+                        lost = chunk_size if kind == "chunk" else 0  # the chunk it was collecting
+                        self.event("worker_restarted", worker=index, error=type(exc).__name__, lost_transitions=lost)
                     restarting[index] += 1
                     self.sent_versions[index] = -1  # the restarted worker needs the weights again
                     time.sleep(1.0)  # give Ray the moment it needs to bring the process back
@@ -552,8 +583,14 @@ class RayTrainer:
                     pass
 
         while not self.done():
-            launch_learners()
-            launch_workers()
+            try:
+                launch_learners()
+                launch_workers()
+            except RayActorError as exc:  # the replay, asked directly whether it takes chunks, has died
+                drain_quietly()
+                self.rebuild_from_checkpoint(f"replay actor died: {type(exc).__name__}")
+                sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                continue
             if not pending:
                 time.sleep(_WAIT_S)
                 continue
@@ -590,7 +627,11 @@ class RayTrainer:
                 )
             if (next_checkpoint <= self.iteration < total) or self.done():
                 drain()
-                self.checkpoint()
+                try:
+                    self.checkpoint()
+                except RayActorError as exc:  # an actor died between the drain and its snapshot
+                    self.rebuild_from_checkpoint(f"an actor died during a checkpoint: {type(exc).__name__}")
+                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
                 next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
                 last = time.perf_counter()
         drain()

@@ -1,0 +1,196 @@
+"""`bench faults`: local-mode trainings under SIGKILLs of each actor and of the driver, measured.
+
+Three trainings of the same config, each `train --mode local` in its own process (its own Ray):
+  1. unfaulted, for the wall time;
+  2. a rollout worker killed every `every_s` seconds, for the slowdown against (1);
+  3. each fault once, in turn, at even shares of the budget: a rollout worker, the replay actor, the
+     SAC learner, the reward learner, then the driver (its whole process group), which is resumed with
+     `train --resume`.
+For each fault: whether the run went on to its exact budget, the seconds until it logged progress
+again, and the transitions it lost (from the driver's events; for the driver itself, those since the
+last checkpoint up to its last metrics line, a lower bound).
+Processes are found by their Ray titles (`ray::_RolloutWorker`, ...), so run it on a machine where no
+other Ray training runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from distributed_irl.config import ExperimentConfig, save_config
+from distributed_irl.runtime.loop import env_step_budget
+
+ACTOR_TITLES = {
+    "rollout_worker": "ray::_RolloutWorker",
+    "replay": "ray::ReplayBuffer",
+    "sac_learner": "ray::_SACLearner",
+    "reward_learner": "ray::_RewardLearner",
+}
+FAULTS = (*ACTOR_TITLES, "driver")
+_POLL_S = 0.2
+
+
+def _lines(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _start(config: Path, name: str, resume: Path | None = None) -> subprocess.Popen[bytes]:
+    """`train --mode local` in its own session (the driver and its Ray die as one group); stderr to <name>.log."""
+    args = [sys.executable, "-m", "distributed_irl.cli", "train", "--mode", "local", "--json"]
+    args += ["--resume", str(resume)] if resume is not None else ["--config", str(config), f"train.name={name}"]
+    with (config.parent / f"{name}.log").open("ab") as log:
+        return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+
+
+def _last_error(config: Path, name: str) -> str:
+    """The last line of a run's stderr that says what went wrong (for a run that did not complete)."""
+    lines = (config.parent / f"{name}.log").read_text(errors="replace").splitlines()
+    errors = [line for line in lines if "Error" in line or "error:" in line]
+    return (errors or lines or [""])[-1][-300:]
+
+
+def _kill_actor(title: str) -> bool:
+    found = subprocess.run(["pgrep", "-f", title], capture_output=True, text=True).stdout.split()
+    if not found:
+        return False
+    os.kill(int(found[0]), signal.SIGKILL)
+    return True
+
+
+def _wait_for(condition: Any, process: subprocess.Popen[bytes], timeout_s: float) -> bool:
+    """Poll `condition()` until it holds; False if the process ends or the time runs out first."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if condition():
+            return True
+        if process.poll() is not None:
+            return bool(condition())
+        time.sleep(_POLL_S)
+    return False
+
+
+def _finish(process: subprocess.Popen[bytes], timeout_s: float) -> int:
+    try:
+        return process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        return -9
+
+
+def _budget_met(run_dir: Path, cfg: ExperimentConfig) -> bool:
+    lines = _lines(run_dir / "metrics.jsonl")
+    if not lines:
+        return False
+    last = lines[-1]
+    return last["iteration"] == cfg.train.iterations and last["env_steps"] == env_step_budget(cfg.train)
+
+
+def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float = 1800.0) -> dict[str, Any]:
+    """Fault figures of a local-mode training of `cfg` (see the module docstring); run dirs in a temp folder."""
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = Path(tmp) / "runs"
+        config = Path(tmp) / "config.yaml"
+        save_config(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, runs_dir=str(runs))), config)
+
+        # 1. Unfaulted.
+        start = time.time()
+        clean_ok = _finish(_start(config, "clean"), timeout_s) == 0 and _budget_met(runs / "clean", cfg)
+        clean_s = time.time() - start
+
+        # 2. A rollout worker killed every `every_s` seconds.
+        start = time.time()
+        periodic = _start(config, "periodic")
+        kills = 0
+        while periodic.poll() is None and time.time() - start < timeout_s:
+            try:
+                periodic.wait(timeout=every_s)
+            except subprocess.TimeoutExpired:
+                kills += _kill_actor(ACTOR_TITLES["rollout_worker"])
+        periodic_ok = _finish(periodic, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
+        periodic_s = time.time() - start
+        periodic_events = _lines(runs / "periodic" / "events.jsonl")
+
+        # 3. Each fault once.
+        faults = _each_fault_once(config, runs / "each", cfg, timeout_s)
+
+        errors = {
+            name: _last_error(config, name) for name, ok in (("clean", clean_ok), ("periodic", periodic_ok)) if not ok
+        }
+    return {
+        "iterations": cfg.train.iterations,
+        "errors": errors,
+        "clean": {"completed": clean_ok, "wall_s": round(clean_s, 1)},
+        "worker_killed_periodically": {
+            "every_s": every_s,
+            "kills": kills,
+            "completed": periodic_ok,
+            "wall_s": round(periodic_s, 1),
+            "slowdown": round(periodic_s / clean_s - 1.0, 3),
+            "lost_transitions_per_kill": max(
+                (e.get("lost_transitions", 0) for e in periodic_events if e["event"] == "worker_restarted"), default=0
+            ),
+        },
+        "faults": faults,
+        "chunk_transitions": cfg.runtime.chunk_steps * cfg.train.num_envs,
+    }
+
+
+def _each_fault_once(config: Path, run_dir: Path, cfg: ExperimentConfig, timeout_s: float) -> list[dict[str, Any]]:
+    """One training; fault k (1-based) strikes once the run has logged (2k - 1) / (2 len(FAULTS) + 2) of its budget."""
+    metrics, events = run_dir / "metrics.jsonl", run_dir / "events.jsonl"
+    process = _start(config, run_dir.name)
+    results = []
+    for k, fault in enumerate(FAULTS, start=1):
+        at = cfg.train.iterations * (2 * k - 1) // (2 * len(FAULTS) + 2)
+        logged = lambda at=at: any(m["iteration"] >= at for m in _lines(metrics))  # noqa: E731
+        if not _wait_for(logged, process, timeout_s):
+            results.append({"fault": fault, "survived": False, "reason": "the run stopped before the fault"})
+            continue
+        lines_before, events_before = len(_lines(metrics)), len(_lines(events))
+        struck = time.time()
+        if fault == "driver":
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+            lines_before = len(_lines(metrics))
+            checkpoint = int((run_dir / "checkpoints" / "latest").read_text().strip().removeprefix("iter-"))
+            lost = _lines(metrics)[-1]["env_steps"] - checkpoint * cfg.train.num_envs
+            process = _start(config, run_dir.name, resume=run_dir)
+        elif not _kill_actor(ACTOR_TITLES[fault]):
+            results.append({"fault": fault, "survived": False, "reason": "no such process"})
+            continue
+        # Recovered: a metrics line logged after the fault (for an actor, after the driver's event about it).
+        recovered = _wait_for(
+            lambda n=lines_before, e=events_before, driver=fault == "driver": (
+                len(_lines(metrics)) > n and (driver or len(_lines(events)) > e)
+            ),
+            process,
+            timeout_s,
+        )
+        if fault != "driver":
+            new = _lines(events)[events_before:]
+            lost = sum(int(e.get("lost_transitions", 0)) for e in new)
+        results.append(
+            {
+                "fault": fault,
+                "survived": recovered,
+                "recovery_s": round(time.time() - struck, 1) if recovered else None,
+                "lost_transitions": lost,
+            }
+        )
+    completed = _finish(process, timeout_s) == 0 and _budget_met(run_dir, cfg)
+    for result in results:
+        result["survived"] = result["survived"] and completed
+        if not completed:
+            result.setdefault("reason", _last_error(config, run_dir.name))
+    return results

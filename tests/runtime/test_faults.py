@@ -1,0 +1,37 @@
+"""`bench faults`: each actor and the driver SIGKILLed once in a local-mode training that still ends at its budget."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from distributed_irl.config import save_config
+from distributed_irl.runtime.faults import FAULTS, _each_fault_once
+
+pytestmark = [pytest.mark.ray, pytest.mark.slow]
+
+
+def test_each_fault_once_is_survived_and_counted(tiny_cfg: Any, tmp_path: Path) -> None:
+    cfg = tiny_cfg(
+        "train.iterations=1200",
+        "train.warmup_steps=100",
+        "train.log_every=12",
+        "train.checkpoint_every=160",
+        "env.max_steps=60",
+        f"train.runs_dir={tmp_path / 'runs'}",
+    )
+    config = tmp_path / "config.yaml"
+    save_config(cfg, config)
+    results = _each_fault_once(config, tmp_path / "runs" / "each", cfg, timeout_s=300)
+    assert [r["fault"] for r in results] == list(FAULTS)
+    assert all(r["survived"] for r in results), results  # and the run ended at its exact budget
+    chunk = cfg.runtime.chunk_steps * cfg.train.num_envs
+    by_fault = {r["fault"]: r for r in results}
+    assert by_fault["rollout_worker"]["lost_transitions"] <= chunk  # at most the chunk it was collecting
+    # Faults strike between checkpoints (every 160 iterations of one env): what was collected since the last
+    # one is collected again, less than a checkpoint interval.
+    for fault in ("replay", "sac_learner", "reward_learner", "driver"):
+        assert 0 <= by_fault[fault]["lost_transitions"] < 160, by_fault[fault]
+    assert all(r["recovery_s"] < 120 for r in results)
