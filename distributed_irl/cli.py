@@ -205,9 +205,10 @@ def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         try:
             value = kind(text)
-        except ValueError:
+            float(value)  # an integer too large for a float is no count anyone means
+        except (ValueError, OverflowError):
             value = None
-        if value is None or not math.isfinite(value) or (value <= low if strict else value < low):
+        if value is None or not math.isfinite(float(value)) or (value <= low if strict else value < low):
             bound = f"> {low:g}" if strict else f">= {low:g}"
             raise argparse.ArgumentTypeError(
                 f"expected {'an integer' if kind is int else 'a number'} {bound}, got {text!r}"
@@ -571,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "mode", None) == "local":  # before anything imports Ray
+    if getattr(args, "mode", "local") != "cluster":  # every Ray a command starts here is local; before Ray's import
         from distributed_irl.runtime.local_ray import listen_on_loopback_only
 
         listen_on_loopback_only()

@@ -297,6 +297,11 @@ class IRLConfig:
         _check(self.num_agent_episodes >= 1, "irl.num_agent_episodes", "must be >= 1")
         _check(self.sigma_t > 0, "irl.sigma_t", "must be > 0")
         _check(0 < self.gamma <= 1, "irl.gamma", "must be in (0, 1]")
+        _check(
+            not (self.sac_reward == "log_d" and self.absorbing),
+            "irl.sac_reward",
+            "log_d needs irl.absorbing=false (the absorbing value 99 log D(absorbing) would make the goal cost reward)",
+        )
 
 
 @dataclass(frozen=True)
@@ -581,14 +586,16 @@ def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
 
 
 def _blame(message: str, sources: dict[str, str], default: str) -> str:
-    """Prefix a ConfigError message ("key: what") with the file or override that set the key."""
+    """Prefix a ConfigError message ("key: what") with the file or override that set the key: the key
+    itself or its nearest parent, else (a key missing or unknown at a level) the last source below it."""
     key = re.sub(r"\[\d+\]", "", message.split(": ", 1)[0])
     parts = key.split(".")
     for n in range(len(parts), 0, -1):
         source = sources.get(".".join(parts[:n]))
         if source is not None:
             return f"{source}: {message}"
-    return f"{default}: {message}"
+    below = [source for dotted, source in sources.items() if dotted.startswith(key + ".")]
+    return f"{below[-1] if below else default}: {message}"
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
@@ -612,6 +619,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
         except yaml.YAMLError:
             value = raw
         _set_dotted(tree, dotted, value)
+        sources = {k: v for k, v in sources.items() if not k.startswith(dotted + ".")}  # replaced whole
         sources[dotted] = f"override {item!r}"
     try:
         return _build(ExperimentConfig, tree, "")

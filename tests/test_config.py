@@ -3,9 +3,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import yaml
 
 from distributed_irl.cli import main
-from distributed_irl.config import ConfigError, load_config, save_config
+from distributed_irl.config import ConfigError, load_config, save_config, yaml_load
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -99,5 +100,34 @@ def test_an_override_is_blamed_by_name() -> None:
 
 def test_exponents_without_a_dot_are_numbers(tmp_path: Path) -> None:
     """YAML 1.1 reads 1e-5 as a string; every config and sweep file reads it as the number it is."""
+    assert yaml.safe_load("[1e-5]") == ["1e-5"]  # what PyYAML alone does
+    assert yaml_load("[1e-5, 2E+3, -3e2, 1.5e-3, 12, abc]") == [1e-5, 2e3, -300.0, 1.5e-3, 12, "abc"]
     assert load_config(write(tmp_path, "sac:\n  lr: 1e-5\n")).sac.lr == 1e-5
-    assert load_config(None, ["irl.lr=2E-4"]).irl.lr == 2e-4
+
+
+def test_blame_finds_the_source_of_a_key_that_is_missing_or_unknown(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(REPO / "configs" / "base.yaml", ["trian.iterations=5"])
+    assert str(info.value) == "override 'trian.iterations=5': trian: unknown key"
+    (tmp_path / "parent.yaml").write_text("data:\n  scenes:\n    mine:\n      vsp_files: [a.vsp]\n")
+    (tmp_path / "child.yaml").write_text("defaults: parent.yaml\nseed: 1\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "child.yaml")
+    assert str(info.value).startswith(f"{tmp_path / 'parent.yaml'}: data.scenes.mine: ")
+    with pytest.raises(ConfigError) as info:  # an override that replaces a whole section takes the blame
+        load_config(REPO / "configs" / "base.yaml", ["data.cleaning={min_duration_s: -1}"])
+    assert str(info.value).startswith("override 'data.cleaning={min_duration_s: -1}': data.cleaning.min_duration_s")
+
+
+def test_log_d_without_absorbing_states_is_required() -> None:
+    with pytest.raises(ConfigError, match="irl.sac_reward: log_d needs irl.absorbing=false"):
+        load_config(None, ["irl.sac_reward=log_d"])
+    assert load_config(None, ["irl.sac_reward=log_d", "irl.absorbing=false"]).irl.sac_reward == "log_d"
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "1" + "0" * 400, "x"])
+def test_cli_numbers_are_checked_by_argparse(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["bench", "env", "--num-envs", value])
+    assert info.value.code == 2
+    assert f"argument --num-envs: expected an integer > 0, got {value!r}" in capsys.readouterr().err

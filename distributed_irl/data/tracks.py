@@ -44,7 +44,8 @@ def load_homography(path: str | Path) -> np.ndarray:
     condition = np.linalg.cond(matrix)
     if not condition < MAX_HOMOGRAPHY_CONDITION:  # also catches an infinite condition (rank < 3)
         raise ValueError(
-            f"{path}: singular homography (rank {np.linalg.matrix_rank(matrix)}, condition number {condition:.3g}):"
+            f"{path}: singular or nearly singular homography (rank {np.linalg.matrix_rank(matrix)},"
+            f" condition number {condition:.3g}):"
             " it cannot map pixels to distinct points in metres"
         )
     corners = np.array([[r, c, 1.0] for r in (0, IMAGE_HEIGHT_PX) for c in (0, IMAGE_WIDTH_PX)])

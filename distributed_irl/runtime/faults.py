@@ -9,8 +9,8 @@ Three trainings of the same config, each `train --mode local` in its own process
 For each fault: whether the run went on to its exact budget, the seconds until it logged progress
 again, and the transitions it lost (from the driver's events; for the driver itself, those since the
 last checkpoint up to its last metrics line, a lower bound).
-Processes are found by their Ray titles (`ray::_RolloutWorker`, ...), so run it on a machine where no
-other Ray training runs.
+Processes are found by their Ray titles (`ray::_RolloutWorker`, ...) within the training's own
+session, so other Ray instances on the machine are left alone.
 """
 
 from __future__ import annotations
@@ -42,7 +42,13 @@ _POLL_S = 0.2
 def _lines(path: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    lines = []
+    for line in path.read_text().splitlines():
+        try:
+            lines.append(json.loads(line))
+        except json.JSONDecodeError:  # the line the run is writing now
+            break
+    return lines
 
 
 def _start(config: Path, name: str, resume: Path | None = None) -> subprocess.Popen[bytes]:
@@ -60,11 +66,23 @@ def _last_error(config: Path, name: str) -> str:
     return (errors or lines or [""])[-1][-300:]
 
 
-def _kill_actor(title: str) -> bool:
+def _session(pid: int) -> int | None:
+    """The session id of a process (field 6 of /proc/<pid>/stat), None if it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[3])
+
+
+def _kill_actor(title: str, training: subprocess.Popen[bytes]) -> bool:
+    """SIGKILL one process titled `title` of this training: its session (every Ray process it started
+    shares it), so a Ray of anyone else on the machine is never touched."""
     found = subprocess.run(["pgrep", "-f", title], capture_output=True, text=True).stdout.split()
-    if not found:
+    ours = [int(pid) for pid in found if _session(int(pid)) == training.pid]
+    if not ours:
         return False
-    os.kill(int(found[0]), signal.SIGKILL)
+    os.kill(ours[0], signal.SIGKILL)
     return True
 
 
@@ -116,7 +134,7 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
             try:
                 periodic.wait(timeout=every_s)
             except subprocess.TimeoutExpired:
-                kills += _kill_actor(ACTOR_TITLES["rollout_worker"])
+                kills += _kill_actor(ACTOR_TITLES["rollout_worker"], periodic)
         periodic_ok = _finish(periodic, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
         periodic_s = time.time() - start
         periodic_events = _lines(runs / "periodic" / "events.jsonl")
@@ -164,9 +182,11 @@ def _each_fault_once(config: Path, run_dir: Path, cfg: ExperimentConfig, timeout
             process.wait()
             lines_before = len(_lines(metrics))
             checkpoint = int((run_dir / "checkpoints" / "latest").read_text().strip().removeprefix("iter-"))
-            lost = _lines(metrics)[-1]["env_steps"] - checkpoint * cfg.train.num_envs
+            history = _lines(metrics)
+            at_checkpoint = max((m["env_steps"] for m in history if m["iteration"] <= checkpoint), default=0)
+            lost = history[-1]["env_steps"] - at_checkpoint
             process = _start(config, run_dir.name, resume=run_dir)
-        elif not _kill_actor(ACTOR_TITLES[fault]):
+        elif not _kill_actor(ACTOR_TITLES[fault], process):
             results.append({"fault": fault, "survived": False, "reason": "no such process"})
             continue
         # Recovered: a metrics line logged after the fault (for an actor, after the driver's event about it).

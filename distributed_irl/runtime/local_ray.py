@@ -17,5 +17,5 @@ def listen_on_loopback_only() -> bool:
     """Make the Ray this process starts listen on 127.0.0.1 only; False if Ray was already imported (too late)."""
     if "ray" in sys.modules:
         return False
-    os.environ.setdefault(LOOPBACK_ONLY_ENV, "0")
+    os.environ[LOOPBACK_ONLY_ENV] = "0"
     return True

@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import ray
 import torch
-from ray.exceptions import ActorUnavailableError, RayActorError
+from ray.exceptions import ActorUnavailableError, RayActorError, RayTaskError
 from ray.util.placement_group import get_current_placement_group
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy, PlacementGroupSchedulingStrategy
 from tqdm import tqdm
@@ -524,6 +524,12 @@ class RayTrainer:
             try:
                 result = ray.get(ref)
             except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
+                if kind == "chunk" and isinstance(exc, RayTaskError):
+                    # The worker lives: its write into the replay failed because the replay died.
+                    drain_quietly()
+                    self.rebuild_from_checkpoint(f"replay actor died under a worker's write: {type(exc).__name__}")
+                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                    return
                 if kind in ("chunk", "rollout"):
                     if restarting[index] > _MAX_RESTART_S:
                         raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
@@ -626,10 +632,11 @@ class RayTrainer:
                     {k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None}
                 )
             if (next_checkpoint <= self.iteration < total) or self.done():
-                drain()
                 try:
+                    drain()
                     self.checkpoint()
-                except RayActorError as exc:  # an actor died between the drain and its snapshot
+                except RayActorError as exc:  # the replay, asked directly while draining, or an actor in its snapshot
+                    drain_quietly()
                     self.rebuild_from_checkpoint(f"an actor died during a checkpoint: {type(exc).__name__}")
                     sac_launched, reward_launched = self.sac_updates, self.reward_updates
                 next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every

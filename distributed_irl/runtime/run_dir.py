@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -205,13 +206,17 @@ def resume_checkpoint(run_dir: str | Path) -> Path | None:
 
 def _load_state(path: Path) -> dict[str, Any]:
     """A state.pt this project wrote (loaded with weights_only=True), or a one-line error naming the file."""
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; anything else is cut short or foreign
+        raise ValueError(f"{path}: not a readable checkpoint (not a torch archive: empty, truncated or foreign)")
     try:
         state = torch.load(path, weights_only=True)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such checkpoint file") from None
-    except pickle.UnpicklingError:  # weights_only=True refused an object that is not plain tensors and containers
-        raise ValueError(f"{path}: refused: not a plain weights file (loaded with weights_only=True)") from None
-    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a truncated or foreign file
+    except pickle.UnpicklingError as exc:
+        if "Unsupported global" in str(exc):  # weights_only=True refused an object that is not plain data
+            raise ValueError(f"{path}: refused: not a plain weights file (loaded with weights_only=True)") from None
+        raise ValueError(f"{path}: not a readable checkpoint (its contents do not unpickle)") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a damaged archive
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ValueError(f"{path}: not a readable checkpoint ({reason[:160]})") from None
     if not isinstance(state, dict) or "sac" not in state or "policy" not in state.get("sac", {}):

@@ -143,8 +143,8 @@ def test_cache_is_reused_and_keyed_by_config(data_cfg: DataConfig) -> None:
 @pytest.mark.parametrize(
     ("matrix", "fragment"),
     [
-        ("1 0 0\n0 1 0\n0 0 0\n", "singular homography (rank 2"),
-        ("1 2 3\n2 4 6\n0 0 1\n", "singular homography (rank 2"),
+        ("1 0 0\n0 1 0\n0 0 0\n", "singular homography (rank 2,"),
+        ("1 2 3\n2 4 6\n0 0 1\n", "singular homography (rank 2,"),
         ("0.02 0 0\n0 0.02 0\n0.01 0 -1\n", "sends part of the 720x576 image to infinity"),
         ("1 0 0\n0 1 0\n", "expected a finite 3x3 matrix"),
     ],

@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -227,9 +226,8 @@ def test_render_and_video(scene: Scene, experiment_cfg: ExperimentConfig, tmp_pa
 
 def test_render_refuses_a_bad_output_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "episode.avi"
-    start = time.perf_counter()
+    # Refused before the scene (unknown here, which would be the error otherwise) is looked up.
     assert main(["render", "--scene", "no_such_scene", "--pedestrian", "0", "--out", str(out)]) == 2
-    assert time.perf_counter() - start < 1.0  # refused before the scene (unknown here) is even looked up
     assert (
         capsys.readouterr().err.strip()
         == f"distributed-irl: error: {out}: unsupported video format '.avi' (use .mp4 or .gif)"

@@ -18,7 +18,7 @@ def test_each_fault_once_is_survived_and_counted(tiny_cfg: Any, tmp_path: Path) 
         "train.iterations=1200",
         "train.warmup_steps=100",
         "train.log_every=12",
-        "train.checkpoint_every=160",
+        "train.checkpoint_every=200",
         "env.max_steps=60",
         f"train.runs_dir={tmp_path / 'runs'}",
     )
@@ -30,8 +30,8 @@ def test_each_fault_once_is_survived_and_counted(tiny_cfg: Any, tmp_path: Path) 
     chunk = cfg.runtime.chunk_steps * cfg.train.num_envs
     by_fault = {r["fault"]: r for r in results}
     assert by_fault["rollout_worker"]["lost_transitions"] <= chunk  # at most the chunk it was collecting
-    # Faults strike between checkpoints (every 160 iterations of one env): what was collected since the last
-    # one is collected again, less than a checkpoint interval.
+    # Faults strike at 100, 300, ... 900, half-way between checkpoints (every 200 iterations of one env): what
+    # was collected since the last one is collected again, less than a checkpoint interval.
     for fault in ("replay", "sac_learner", "reward_learner", "driver"):
-        assert 0 <= by_fault[fault]["lost_transitions"] < 160, by_fault[fault]
+        assert 0 <= by_fault[fault]["lost_transitions"] < 200, by_fault[fault]
     assert all(r["recovery_s"] < 120 for r in results)

@@ -178,16 +178,25 @@ def test_actors_fill_their_own_bundles_of_a_placement_group(ray_local: Any, tiny
             remove_placement_group(group)
 
 
-def _listening() -> set[str]:
-    """Every listening TCP socket of this machine as 'address:port' (from /proc/net/tcp and tcp6)."""
+def _listening(session: int) -> set[str]:
+    """Listening TCP sockets ('address:port', as /proc/net/tcp writes them) of the processes of one session."""
+    inodes = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if int((proc / "stat").read_text().rsplit(")", 1)[1].split()[3]) != session:
+                continue
+            links = [os.readlink(fd) for fd in (proc / "fd").iterdir()]
+        except OSError:  # the process ended, or is not ours to read
+            continue
+        inodes.update(link[8:-1] for link in links if link.startswith("socket:["))
     sockets = set()
     for name in ("/proc/net/tcp", "/proc/net/tcp6"):
-        if not os.path.exists(name):
-            continue
         for line in Path(name).read_text().splitlines()[1:]:
-            local, state = line.split()[1], line.split()[3]
-            if state == "0A":  # LISTEN
-                sockets.add(local)
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN, and one of the session's sockets
+                sockets.add(fields[1])
     return sockets
 
 
@@ -200,7 +209,6 @@ def _is_loopback(local: str) -> bool:
 @pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="reads Linux's /proc/net/tcp")
 def test_local_mode_listens_on_loopback_only(tmp_path: Path) -> None:
     """A local-mode Ray (started the way the CLI starts it) opens no port beyond 127.0.0.1."""
-    before = _listening()
     script = (
         "import sys\n"
         "from distributed_irl.runtime.local_ray import listen_on_loopback_only\n"
@@ -214,10 +222,13 @@ def test_local_mode_listens_on_loopback_only(tmp_path: Path) -> None:
         "sys.stdin.readline()\n"
         "ray.shutdown()\n"
     )
-    child = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    # Its own session: every Ray process it starts shares it, so only their sockets are looked at.
+    child = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
     try:
         assert child.stdout is not None and child.stdout.readline().strip() == "up"
-        opened = _listening() - before
+        opened = _listening(child.pid)
     finally:
         child.communicate("\n", timeout=120)
     assert opened  # Ray's servers are up

@@ -38,9 +38,11 @@ run_dir = Path(cfg.train.runs_dir) / cfg.train.name
 removed = {}
 
 def remove_second_node_mid_run():
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        lines = read_metrics(run_dir) if (run_dir / "metrics.jsonl").exists() else []
+    while True:  # the test's own timeout bounds this
+        try:
+            lines = read_metrics(run_dir) if (run_dir / "metrics.jsonl").exists() else []
+        except ValueError:  # a line being written
+            lines = []
         if lines and lines[-1]["iteration"] >= 300:
             removed["iteration"] = lines[-1]["iteration"]
             cluster.remove_node(second)
@@ -81,12 +83,13 @@ def test_cluster_mode_spreads_workers_and_survives_losing_a_node(tiny_cfg: Any, 
     )
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert "iteration" in result["removed"], "the second node was not removed mid-run"
     run_dir = tmp_path / "two_nodes"
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     placed = next(e for e in events if e["event"] == "actors_placed")
     assert len(set(placed["workers"])) == 2 and result["second"] in placed["workers"]  # one worker per node
     assert placed["sac"] == placed["reward"] == placed["driver"] != result["second"]
-    assert result["removed"]["iteration"] >= 300  # the node went mid-run
+    assert 300 <= result["removed"]["iteration"] < 1500  # the node went mid-run
     assert any(e["event"] == "worker_restarted" for e in events)
     last = result["last"]
     assert last["iteration"] == 1500 and last["env_steps"] == 1500  # the exact budget
