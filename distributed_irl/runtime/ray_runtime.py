@@ -510,6 +510,11 @@ class RayTrainer:
             """Finish every call in flight: learners first (fed the chunks they may still need), then workers."""
             while any(kind in ("sac", "reward") for kind, _ in pending.values()):
                 launch_workers()
+                if not in_flight("chunk") and not self.replay_open:
+                    # The writers wait for a consumer that lags (say SAC, after a fast warm-up) while the learner
+                    # in flight waits for their chunks (say the reward learner, for its first episodes): the
+                    # lagging one must run, or neither call ends.
+                    launch_learners()
                 for ref in ray.wait(list(pending), num_returns=1, timeout=1.0)[0]:
                     if ref in pending:
                         handle(ref)

@@ -233,3 +233,27 @@ def test_local_mode_listens_on_loopback_only(tmp_path: Path) -> None:
         child.communicate("\n", timeout=120)
     assert opened  # Ray's servers are up
     assert all(_is_loopback(local) for local in opened), sorted(opened)
+
+
+def test_a_checkpoint_before_the_first_episode_ends_does_not_deadlock(
+    ray_local: object, tiny_cfg: Any, tmp_path: Path
+) -> None:
+    """A checkpoint's drain waits for the reward learner, which waits for a first episode, while the writers
+    wait for SAC, which lags after the fast random warm-up: the drain must let SAC run (it hung at the
+    first checkpoint of every 8-env local run)."""
+    cfg = tiny_cfg(
+        *SCHEDULE,
+        "train.name=drain",
+        "train.num_envs=4",
+        "train.sac_every=4",
+        "train.reward_every=12",
+        "env.max_steps=200",  # no episode ends before the first checkpoint
+        "runtime.chunk_steps=16",
+        "runtime.error_buffer=8",  # SAC may lag 8 updates before the writers wait
+        "train.iterations=400",
+        "train.checkpoint_every=40",
+    )
+    run_dir, last = train_ray(cfg, mode="local", progress=False)
+    assert last["iteration"] == 400 and last["env_steps"] == 1600
+    assert last["sac_updates"] == (1600 - 100) // 4 and last["reward_updates"] == (1600 - 100) // 12
+    assert latest_checkpoint(run_dir) is not None
