@@ -205,10 +205,11 @@ def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         try:
             value = kind(text)
-            float(value)  # an integer too large for a float is no count anyone means
+            # float() also refuses an integer too large for a float: no count anyone means.
+            ok = math.isfinite(float(value)) and (value > low if strict else value >= low)
         except (ValueError, OverflowError):
-            value = None
-        if value is None or not math.isfinite(float(value)) or (value <= low if strict else value < low):
+            ok = False
+        if not ok:
             bound = f"> {low:g}" if strict else f">= {low:g}"
             raise argparse.ArgumentTypeError(
                 f"expected {'an integer' if kind is int else 'a number'} {bound}, got {text!r}"

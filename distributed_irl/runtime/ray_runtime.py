@@ -39,20 +39,16 @@ from distributed_irl.config import ExperimentConfig
 from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
 from distributed_irl.runtime.run_dir import (
     MetricsLogger,
-    create_run_dir,
     latest_checkpoint,
     load_checkpoint,
-    load_run_config,
-    resume_checkpoint,
-    run_dir_path,
     save_checkpoint,
 )
 from distributed_irl.runtime.serial import (
     make_reward_learner,
     make_sac_learner,
-    prepare_inputs,
     replay_kwargs,
     run_seeds,
+    start_run,
     worker_kwargs,
 )
 from distributed_irl.types import EpisodeStats, TransitionBatch, Weights
@@ -74,15 +70,19 @@ class ChunkReceipt(NamedTuple):
     """Version of the weights that chose the chunk's last actions (-1: none yet)."""
 
 
-class _RolloutWorker(RolloutWorker):
+class _Located:
+    """Lets the driver ask an actor which node it runs on (`RayTrainer.placement`)."""
+
+    def node_id(self) -> str:
+        return str(ray.get_runtime_context().get_node_id())
+
+
+class _RolloutWorker(RolloutWorker, _Located):
     """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).
 
     The replay's handle comes with every call, so a worker that Ray restarts, or that outlives a
     rebuilt replay, always writes to the current one.
     """
-
-    def node_id(self) -> str:
-        return str(ray.get_runtime_context().get_node_id())
 
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
         chunk = self.collect(num_steps, random, weights)
@@ -90,7 +90,7 @@ class _RolloutWorker(RolloutWorker):
         return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]))
 
 
-class _SACLearner:
+class _SACLearner(_Located):
     """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
 
     def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
@@ -130,9 +130,6 @@ class _SACLearner:
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
 
-    def node_id(self) -> str:
-        return str(ray.get_runtime_context().get_node_id())
-
     def settle(self) -> None:
         """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
         restored run owes the rate limiter nothing."""
@@ -148,7 +145,7 @@ class _SACLearner:
         self.learner.load_state_dict(state)
 
 
-class _RewardLearner:
+class _RewardLearner(_Located):
     """The reward learner actor: ReplayIRL pulls replay episodes; det-MEDIRL gets fresh roll-outs."""
 
     def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
@@ -180,9 +177,6 @@ class _RewardLearner:
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
-
-    def node_id(self) -> str:
-        return str(ray.get_runtime_context().get_node_id())
 
     def set_policy_weights(self, weights: Weights) -> None:
         self.learner.set_policy_weights(weights)
@@ -524,16 +518,13 @@ class RayTrainer:
                         handle(ref)
 
         def handle(ref: Any) -> None:
-            nonlocal sac_launched, reward_launched
             kind, index = pending.pop(ref)
             try:
                 result = ray.get(ref)
             except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
                 if kind == "chunk" and isinstance(exc, RayTaskError):
                     # The worker lives: its write into the replay failed because the replay died.
-                    drain_quietly()
-                    self.rebuild_from_checkpoint(f"replay actor died under a worker's write: {type(exc).__name__}")
-                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                    rebuild(f"replay actor died under a worker's write: {type(exc).__name__}")
                     return
                 if kind in ("chunk", "rollout"):
                     if restarting[index] > _MAX_RESTART_S:
@@ -549,13 +540,9 @@ class RayTrainer:
                     self.sent_versions[index] = -1  # the restarted worker needs the weights again
                     time.sleep(1.0)  # give Ray the moment it needs to bring the process back
                     if kind == "rollout":
-                        drain_quietly()
-                        self.rebuild_from_checkpoint(f"roll-out worker {index} died during det-MEDIRL roll-outs")
-                        sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                        rebuild(f"roll-out worker {index} died during det-MEDIRL roll-outs")
                     return
-                drain_quietly()
-                self.rebuild_from_checkpoint(f"{kind} actor died: {type(exc).__name__}")
-                sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                rebuild(f"{kind} actor died: {type(exc).__name__}")
                 return
             if kind in ("chunk", "rollout"):
                 failures[index] = 0
@@ -585,6 +572,13 @@ class RayTrainer:
                 for m in metrics:
                     self.window.record(m)
 
+        def rebuild(reason: str) -> None:
+            """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there."""
+            nonlocal sac_launched, reward_launched
+            drain_quietly()
+            self.rebuild_from_checkpoint(reason)
+            sac_launched, reward_launched = self.sac_updates, self.reward_updates
+
         def drain_quietly() -> None:
             for ref in list(pending):
                 pending.pop(ref)
@@ -598,9 +592,7 @@ class RayTrainer:
                 launch_learners()
                 launch_workers()
             except RayActorError as exc:  # the replay, asked directly whether it takes chunks, has died
-                drain_quietly()
-                self.rebuild_from_checkpoint(f"replay actor died: {type(exc).__name__}")
-                sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                rebuild(f"replay actor died: {type(exc).__name__}")
                 continue
             if not pending:
                 time.sleep(_WAIT_S)
@@ -641,9 +633,7 @@ class RayTrainer:
                     drain()
                     self.checkpoint()
                 except RayActorError as exc:  # the replay, asked directly while draining, or an actor in its snapshot
-                    drain_quietly()
-                    self.rebuild_from_checkpoint(f"an actor died during a checkpoint: {type(exc).__name__}")
-                    sac_launched, reward_launched = self.sac_updates, self.reward_updates
+                    rebuild(f"an actor died during a checkpoint: {type(exc).__name__}")
                 next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
                 last = time.perf_counter()
         drain()
@@ -707,21 +697,13 @@ def train_ray(
 
     `on_log`, if given, gets every metrics line with the latest published policy weights.
     """
-    checkpoint, restored = None, None
-    if resume is not None:
-        cfg = load_run_config(resume)
-        checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
-        restored = load_checkpoint(checkpoint) if checkpoint is not None else None  # a damaged file fails here
-    else:
-        run_dir_path(cfg)  # a runs_dir that cannot hold the run fails before any work
-    prepare_inputs(cfg)  # bad data fails here, before a run directory exists; actors then only read the caches
-    run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
+    cfg, run_dir, restored = start_run(cfg, resume)  # before Ray starts: bad input fails with nothing written
     started = connect(cfg, mode)
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)
-        if checkpoint is not None and restored is not None:
-            trainer.load_state_dict(*restored)
-            trainer.event("resumed", checkpoint=checkpoint.name, pid=os.getpid())
+        if restored is not None:
+            trainer.load_state_dict(*restored.state)
+            trainer.event("resumed", checkpoint=restored.folder.name, pid=os.getpid())
         logger = MetricsLogger(
             run_dir,
             resume_iteration=trainer.iteration if resume is not None else None,

@@ -264,6 +264,29 @@ def prepare_inputs(cfg: ExperimentConfig) -> None:
         load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
 
 
+class Restored(NamedTuple):
+    """The checkpoint a resumed run continues from, already read."""
+
+    folder: Path
+    state: tuple[dict[str, Any], Path | None]
+    """What `load_checkpoint` returns: the state and the replay snapshot's path."""
+
+
+def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentConfig, Path, Restored | None]:
+    """Check and read everything a training needs before anything starts, then make (or reuse) its run
+    directory: the config (a resumed run's own), the checkpoint (a resume never starts over, and a damaged
+    file fails here), the runs_dir, the scene and demonstrations (whose caches the actors then only read)."""
+    restored = None
+    if resume is not None:
+        cfg = load_run_config(resume)
+        folder = resume_checkpoint(resume)
+        restored = Restored(folder, load_checkpoint(folder)) if folder is not None else None
+    else:
+        run_dir_path(cfg)
+    prepare_inputs(cfg)
+    return cfg, (Path(resume) if resume is not None else create_run_dir(cfg)), restored
+
+
 def train_serial(
     cfg: ExperimentConfig,
     resume: Path | None = None,
@@ -275,18 +298,10 @@ def train_serial(
     `on_log`, if given, gets every metrics line with the policy weights of that moment.
     Returns the run directory and the last metrics line.
     """
-    restored = None
-    if resume is not None:
-        cfg = load_run_config(resume)
-        checkpoint = resume_checkpoint(resume)  # before anything starts: a resume never starts over
-        restored = load_checkpoint(checkpoint) if checkpoint is not None else None  # a damaged file fails here
-    else:
-        run_dir_path(cfg)  # a runs_dir that cannot hold the run fails before any work
-    prepare_inputs(cfg)  # bad data fails here, before a run directory exists
-    run_dir = Path(resume) if resume is not None else create_run_dir(cfg)
+    cfg, run_dir, restored = start_run(cfg, resume)
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
     if restored is not None:
-        trainer.load_state_dict(*restored)
+        trainer.load_state_dict(*restored.state)
     logger = MetricsLogger(
         run_dir,
         resume_iteration=trainer.iteration if resume is not None else None,
