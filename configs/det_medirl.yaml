@@ -7,6 +7,8 @@
 defaults: base.yaml
 env:
   scene: students001
+sac:
+  policy_average: 0.9998  # as configs/replayirl.yaml: the averaged policy is the one evaluated
 irl:
   output: tanh
   lr: 1.0e-3

@@ -5,6 +5,8 @@
 defaults: base.yaml
 env:
   scene: students001
+sac:
+  policy_average: 0.9998  # evaluate the moving average of the policy's weights, not the last update's (the last cycles)
 train:
   algo: replay_irl
   iterations: 130000

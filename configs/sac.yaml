@@ -3,6 +3,8 @@
 defaults: base.yaml
 env:
   scene: students001
+sac:
+  policy_average: 0.9998  # as configs/replayirl.yaml: the averaged policy is the one evaluated
 train:
   algo: sac_handcrafted
   num_envs: 8

@@ -232,6 +232,12 @@ class SACConfig:
     """Lower clamp of the policy's log standard deviation."""
     log_std_max: float = 2.0
     """Upper clamp of the policy's log standard deviation."""
+    policy_average: float = 0.0
+    """Decay of an exponential moving average of the policy's weights, updated after every SAC update (a running
+    mean until 1 / (1 - decay) updates). > 0: evaluation, rendering and the policy a run hands out use the average,
+    not the last update's weights; training acts with the last. An adversarial learner's last iterate cycles
+    (ReplayIRL's policy loses its goal for a thousand updates at a time, docs/results/ablations/), and averaging
+    the iterates is the standard cure (the EMA generator of GANs). 0: the last iterate (the paper)."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Arithmetic of the update's hidden layers: float32, or bfloat16 autocast (output layers, losses and
     optimiser state stay float32). bf16 runs the update faster on CPUs with AMX or AVX512-BF16 (`bench learner`)."""
@@ -239,6 +245,7 @@ class SACConfig:
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "sac.hidden_sizes", "needs positive sizes")
         _check(self.lr > 0, "sac.lr", "must be > 0")
+        _check(0 <= self.policy_average < 1, "sac.policy_average", "must be in [0, 1)")
         _check(0 < self.lr_decay <= 1, "sac.lr_decay", "must be in (0, 1]")
         _check(self.weight_decay >= 0, "sac.weight_decay", "must be >= 0")
         _check(self.batch_size >= 1, "sac.batch_size", "must be >= 1")

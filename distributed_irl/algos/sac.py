@@ -240,6 +240,8 @@ class SAC:
             ).to(self.device)
             self.q = TwinQ(obs_dim, action_dim, cfg.hidden_sizes).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.policy_average = copy.deepcopy(self.policy).requires_grad_(False) if cfg.policy_average > 0 else None
+        """The moving average of the policy's weights (`cfg.policy_average`), or None."""
         self.log_alpha = torch.tensor(float(np.log(cfg.initial_alpha)), device=self.device, requires_grad=True)
         self.generator = torch.Generator(device=self.device).manual_seed(noise_seed)
         # fused: one kernel per step for all of a net's tensors (3x faster than the per-tensor loop on CPU).
@@ -300,6 +302,10 @@ class SAC:
         self.alpha_optimizer.step()
 
         polyak_update(self.q_target, self.q, self.cfg.tau)
+        if self.policy_average is not None:
+            # A running mean of the first 1 / (1 - decay) iterates, then the exponential average.
+            decay = min(self.cfg.policy_average, self.num_updates / (self.num_updates + 1))
+            polyak_update(self.policy_average, self.policy, 1.0 - decay)
         for scheduler in (self.policy_scheduler, self.q_scheduler, self.alpha_scheduler):
             scheduler.step()
         self.num_updates += 1
@@ -338,6 +344,7 @@ class SAC:
                 "policy": self.policy.state_dict(),
                 "q": self.q.state_dict(),
                 "q_target": self.q_target.state_dict(),
+                "policy_average": None if self.policy_average is None else self.policy_average.state_dict(),
                 "log_alpha": self.log_alpha.detach(),
                 "policy_optimizer": self.policy_optimizer.state_dict(),
                 "q_optimizer": self.q_optimizer.state_dict(),
@@ -356,6 +363,8 @@ class SAC:
         self.policy.load_state_dict(state["policy"])
         self.q.load_state_dict(state["q"])
         self.q_target.load_state_dict(state["q_target"])
+        if self.policy_average is not None:
+            self.policy_average.load_state_dict(state["policy_average"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.policy_optimizer.load_state_dict(state["policy_optimizer"])

@@ -243,7 +243,7 @@ def load_policy(
     sac = cfg.sac
     policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
     try:
-        policy.load_state_dict(state["sac"]["policy"])
+        policy.load_state_dict(state["sac"]["policy_average" if sac.policy_average > 0 else "policy"])
     except (RuntimeError, KeyError, TypeError) as exc:
         reason = str(exc).strip().splitlines()[0]
         raise ValueError(

@@ -304,6 +304,30 @@ def test_state_dict_round_trip_continues_identically(rng: np.random.Generator) -
     assert torch.equal(original.generator.get_state(), restored.generator.get_state())
 
 
+def test_policy_average_is_the_running_mean_then_the_exponential_average(rng: np.random.Generator) -> None:
+    decay = 0.75  # a running mean for the first 1 / (1 - 0.75) = 4 iterates, then the EMA
+    sac = SAC(5, 2, dataclasses.replace(TINY, policy_average=decay), seed=0)
+    assert SAC(5, 2, TINY, seed=0).policy_average is None
+    iterates = []
+    for _ in range(7):
+        sac.update(_random_batch(rng, 32, 5))
+        iterates.append({k: v.clone() for k, v in sac.policy.state_dict().items()})
+    for name, average in sac.policy_average.state_dict().items():
+        expected = sum(it[name] for it in iterates[:4]) / 4
+        for it in iterates[4:]:
+            expected = decay * expected + (1 - decay) * it[name]
+        torch.testing.assert_close(average, expected, rtol=1e-5, atol=1e-6)
+    assert not any(p.requires_grad for p in sac.policy_average.parameters())
+    # The average travels with the checkpoint and goes on identically after a restore.
+    restored = SAC(5, 2, dataclasses.replace(TINY, policy_average=decay), seed=3)
+    restored.load_state_dict(sac.state_dict())
+    batch = _random_batch(rng, 32, 5)
+    sac.update(batch)
+    restored.update(batch)
+    for name, value in sac.policy_average.state_dict().items():
+        assert torch.equal(value, restored.policy_average.state_dict()[name])
+
+
 def test_policy_state_broadcast(rng: np.random.Generator) -> None:
     learner, worker = SAC(5, 2, TINY, seed=0), SAC(5, 2, TINY, seed=1)
     obs = rng.standard_normal((4, 5), dtype=np.float32)

@@ -10,7 +10,7 @@ import torch
 from distributed_irl.cli import main
 from distributed_irl.config import load_config
 from distributed_irl.replay import load_replay
-from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, read_metrics
+from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, load_policy, read_metrics
 from distributed_irl.runtime.serial import SerialTrainer, train_serial
 
 REPO = Path(__file__).resolve().parents[2]
@@ -41,6 +41,15 @@ def test_serial_run_leaves_a_complete_run_directory(tiny_cfg: Any, tmp_path: Pat
     assert checkpoint is not None and checkpoint.name == "iter-000000300"
     state, replay_path = load_checkpoint(checkpoint)
     assert replay_path is not None and len(load_replay(replay_path)) == 300 and state["iteration"] == 300
+
+
+def test_a_run_with_policy_averaging_hands_out_the_average(tiny_cfg: Any) -> None:
+    run_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "sac.policy_average=0.9", "train.name=averaged"), progress=False)
+    state, _ = load_checkpoint(latest_checkpoint(run_dir))
+    _, policy = load_policy(run_dir)
+    for name, value in policy.state_dict().items():
+        assert torch.equal(value, state["sac"]["policy_average"][name])
+    assert any(not torch.equal(value, state["sac"]["policy"][name]) for name, value in policy.state_dict().items())
 
 
 def test_preset_schedule_steps_eight_envs_per_sac_update(tiny_cfg: Any) -> None:
