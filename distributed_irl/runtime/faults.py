@@ -66,7 +66,7 @@ def _last_error(config: Path, name: str) -> str:
     return (errors or lines or [""])[-1][-300:]
 
 
-def _session(pid: int) -> int | None:
+def process_session(pid: int) -> int | None:
     """The session id of a process (field 6 of /proc/<pid>/stat), None if it is gone."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -79,7 +79,7 @@ def _kill_actor(title: str, training: subprocess.Popen[bytes]) -> bool:
     """SIGKILL one process titled `title` of this training: its session (every Ray process it started
     shares it), so a Ray of anyone else on the machine is never touched."""
     found = subprocess.run(["pgrep", "-f", title], capture_output=True, text=True).stdout.split()
-    ours = [int(pid) for pid in found if _session(int(pid)) == training.pid]
+    ours = [int(pid) for pid in found if process_session(int(pid)) == training.pid]
     if not ours:
         return False
     os.kill(ours[0], signal.SIGKILL)

@@ -702,7 +702,7 @@ def train_ray(
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)
         if restored is not None:
-            trainer.load_state_dict(*restored.state)
+            trainer.load_state_dict(restored.state, restored.replay_path)
             trainer.event("resumed", checkpoint=restored.folder.name, pid=os.getpid())
         logger = MetricsLogger(
             run_dir,

@@ -268,8 +268,9 @@ class Restored(NamedTuple):
     """The checkpoint a resumed run continues from, already read."""
 
     folder: Path
-    state: tuple[dict[str, Any], Path | None]
-    """What `load_checkpoint` returns: the state and the replay snapshot's path."""
+    state: dict[str, Any]
+    replay_path: Path | None
+    """The replay snapshot's path (None if the checkpoint has none)."""
 
 
 def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentConfig, Path, Restored | None]:
@@ -280,7 +281,7 @@ def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentCon
     if resume is not None:
         cfg = load_run_config(resume)
         folder = resume_checkpoint(resume)
-        restored = Restored(folder, load_checkpoint(folder)) if folder is not None else None
+        restored = Restored(folder, *load_checkpoint(folder)) if folder is not None else None
     else:
         run_dir_path(cfg)
     prepare_inputs(cfg)
@@ -301,7 +302,7 @@ def train_serial(
     cfg, run_dir, restored = start_run(cfg, resume)
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
     if restored is not None:
-        trainer.load_state_dict(*restored.state)
+        trainer.load_state_dict(restored.state, restored.replay_path)
     logger = MetricsLogger(
         run_dir,
         resume_iteration=trainer.iteration if resume is not None else None,

@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 
 from distributed_irl.config import load_config
+from distributed_irl.runtime.faults import process_session
 from distributed_irl.runtime.ray_runtime import RayTrainer, actor_bundles, train_ray
 from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
 from distributed_irl.runtime.serial import prepare_inputs, train_serial
@@ -184,9 +185,9 @@ def _listening(session: int) -> set[str]:
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
             continue
+        if process_session(int(proc.name)) != session:
+            continue
         try:
-            if int((proc / "stat").read_text().rsplit(")", 1)[1].split()[3]) != session:
-                continue
             links = [os.readlink(fd) for fd in (proc / "fd").iterdir()]
         except OSError:  # the process ended, or is not ours to read
             continue
