@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -144,7 +145,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     import torch
 
     from distributed_irl.algos.reward_model import RewardModel
-    from distributed_irl.algos.sac import SAC, to_tensor_batch
+    from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
     from distributed_irl.data.demos import load_demos
     from distributed_irl.types import TransitionBatch
 
@@ -180,7 +181,9 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     plain_rate = rate(lambda: plain(tensor_batch))
     sac_rates = {}
     for precision in ("fp32", "bf16"):
-        sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
+        with warnings.catch_warnings():  # measuring bf16 where it is slow is the point
+            warnings.simplefilter("ignore")
+            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
         sac_rates[precision] = rate(lambda sac=sac: sac.update(batch))
     configured = cfg.sac.precision
     reward = RewardModel(obs_dim, 2, cfg.irl, seed=cfg.seed)
@@ -193,6 +196,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         "sac_precision": configured,
         "sac_fp32_updates_per_s": round(sac_rates["fp32"], 2),
         "sac_bf16_updates_per_s": round(sac_rates["bf16"], 2),
+        "cpu_has_bf16": cpu_has_bf16(),
         "plain_sac_updates_per_s": round(plain_rate, 2),
         "speedup_over_plain": round(sac_rates[configured] / plain_rate, 3),
         "reward_updates_per_s": round(reward_rate, 2),

@@ -43,6 +43,12 @@ def _key_values(payload: dict[str, Any]) -> str:
     return "\n".join(f"{key}: {value}" for key, value in payload.items())
 
 
+def _aligned(rows: list[list[Any]], indent: str = "") -> list[str]:
+    """Rows (the header first) as lines of right-aligned columns."""
+    widths = [max(len(str(x)) for x in col) for col in zip(*rows)]
+    return [indent + "  ".join(str(x).rjust(w) for x, w in zip(row, widths)) for row in rows]
+
+
 def _print(payload: Any, as_json: bool, text: Callable[[Any], str]) -> None:
     print(json.dumps(payload, indent=2) if as_json else text(payload))
 
@@ -76,9 +82,7 @@ def _scene_table(stats: list[dict[str, Any]]) -> str:
         ]
         for s in stats
     ]
-    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
-    lines = ["  ".join(str(x).rjust(w) for x, w in zip(row, widths)) for row in [header, *rows]]
-    return "\n".join(lines) + "\n(speeds in m/s; walking speed averages the frames above 0.5 m/s)"
+    return "\n".join(_aligned([header, *rows])) + "\n(speeds in m/s; walking speed averages the frames above 0.5 m/s)"
 
 
 def _scene_names(cfg: ExperimentConfig, names: Sequence[str] | None) -> list[str]:
@@ -133,6 +137,24 @@ def cmd_data_demos(args: argparse.Namespace) -> None:
             f"(mean {r['mean_length_steps']} steps) -> {r['path']}"
             for r in items
         )
+
+    _print(rows, args.json, text)
+
+
+def cmd_data_tolerance(args: argparse.Namespace) -> None:
+    from distributed_irl.eval.tolerance import TOLERANCE_COLUMNS, replay_tolerance
+
+    cfg = _config(args)
+    rows = replay_tolerance(cfg, _scene_names(cfg, args.scenes), args.paces)
+
+    def text(items: list[dict[str, Any]]) -> str:
+        header = ["scene", "pace", "episodes", *(label for _, label in TOLERANCE_COLUMNS)]
+        table = [
+            [r["scene"], f"{r['pace']:g}", r["episodes"], *(f"{r[key]:.3f}" for key, _ in TOLERANCE_COLUMNS)]
+            for r in items
+        ]
+        note = "(each pedestrian replaced by its own path walked at pace x its recorded speed)"
+        return "\n".join([*_aligned([header, *table]), note])
 
     _print(rows, args.json, text)
 
@@ -222,6 +244,16 @@ def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
 _POSITIVE_INT = _number(int, 0, strict=True)
 _COUNT = _number(int, 0, strict=False)
 _SECONDS = _number(float, 0, strict=True)
+
+
+def _paces(text: str) -> list[float]:
+    try:
+        paces = [float(part) for part in text.split(",")]
+    except ValueError:
+        paces = []
+    if not paces or not all(math.isfinite(p) and p > 0 for p in paces):
+        raise argparse.ArgumentTypeError(f"expected positive paces like 0.9,1,1.1, got {text!r}")
+    return paces
 
 
 def _worker_counts(text: str) -> list[int]:
@@ -345,8 +377,7 @@ def _summary_text(summaries: list[dict[str, Any]]) -> str:
                 for scene, methods in summary["scenes"].items()
                 for method, m in methods.items()
             ]
-            widths = [max(len(x) for x in col) for col in zip(header, *rows)]
-            lines += ["  " + "  ".join(x.rjust(w) for x, w in zip(row, widths)) for row in [header, *rows]]
+            lines += _aligned([header, *rows], indent="  ")
     lines.append(
         "(per-episode means; intrusions are pedestrian-steps inside the zone; the second table says how the "
         "episodes ended; tables in <run>/eval/)"
@@ -468,6 +499,20 @@ def build_parser() -> argparse.ArgumentParser:
     demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
     demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
     _finish(demos, cmd_data_demos)
+    tolerance = data.add_parser(
+        "tolerance", help="success of the recorded paths walked at other paces: how forgiving replay is"
+    )
+    tolerance.add_argument(
+        "--scenes", nargs="+", default=["students003", "zara"], help="scenes (default: the test scenes)"
+    )
+    tolerance.add_argument(
+        "--paces",
+        type=_paces,
+        default=[0.8, 0.9, 1.0, 1.1, 1.25],
+        metavar="P,P,...",
+        help="paces (default 0.8,...,1.25)",
+    )
+    _finish(tolerance, cmd_data_tolerance, "print JSON instead of a table")
 
     render = commands.add_parser("render", help="write a video of one episode (MP4 or GIF)")
     render.add_argument("--scene", required=True, help="scene name")

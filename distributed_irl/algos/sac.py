@@ -14,8 +14,11 @@ caller relabels them (ReplayIRL) before `update`.
 from __future__ import annotations
 
 import copy
+import functools
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -195,6 +198,19 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             target_buffer.copy_(source_buffer)
 
 
+@functools.cache
+def cpu_has_bf16() -> bool | None:
+    """Whether this CPU computes bfloat16 natively (AMX or AVX512-BF16), from /proc/cpuinfo; None where unknown.
+
+    Elsewhere torch emulates bf16 matmuls: `bench learner` measured the update 17x slower than fp32 on an
+    AVX2-only AMD EPYC (2.3 against 39 updates/s), where AMX made it 1.4x faster."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return None
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
 @contextmanager
 def _frozen(module: nn.Module) -> Iterator[None]:
     """Parameters of `module` do not require grad inside the block (gradients still flow through it)."""
@@ -232,6 +248,12 @@ class SAC:
         self.cfg = cfg
         self.device = torch.device(device)
         self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
+        if cfg.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
+            warnings.warn(
+                "sac.precision=bf16 on a CPU without AMX or AVX512-BF16: torch emulates bf16 there, and the "
+                "update runs many times slower than fp32 (bench learner measures both)",
+                stacklevel=2,
+            )
         init_seed, noise_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(2))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(init_seed)

@@ -240,14 +240,31 @@ class CrowdCore:
             distances=distances,
         )
 
-    def ground_truth_action(self, state: CrowdState) -> np.ndarray:
+    def paced_track_position(self, state: CrowdState, pace: float) -> np.ndarray:
+        """(B, 2) where each replaced pedestrian's path is at the next frame when walked at `pace` times its
+        recorded speed: the track at (frame + 1 - start) * pace frames, interpolated, held at its ends."""
+        scene = self.scene
+        p = state.pedestrian
+        last = scene.track_offsets[p + 1] - scene.track_offsets[p] - 1
+        elapsed = np.clip((state.frame + 1 - scene.start_frames[p]) * pace, 0, last)
+        lo = np.floor(elapsed).astype(np.int64)
+        weight = (elapsed - lo)[:, None]
+        rows = scene.track_offsets[p] + lo
+        return (1.0 - weight) * scene.positions[rows] + weight * scene.positions[rows + (lo < last)]
+
+    def ground_truth_action(self, state: CrowdState, pace: float = 1.0) -> np.ndarray:
         """(B, 2) actions in [-1, 1] that steer each agent onto its pedestrian's next true position.
 
         A closed-loop tracker: the heading turns toward the next position (within the rate limit)
         and the speed covers the remaining distance (within the speed limit), so replaying them
         follows the true path with near-zero drift wherever the pedestrian stays inside the limits.
+        With `pace` != 1 it follows the same path at pace times the recorded speed
+        (`paced_track_position`): how a person who walked a little slower or faster would fare.
         """
-        target = self.ground_truth_position(dataclasses.replace(state, frame=state.frame + 1))
+        if pace == 1.0:
+            target = self.ground_truth_position(dataclasses.replace(state, frame=state.frame + 1))
+        else:
+            target = self.paced_track_position(state, pace)
         delta = target - state.pos
         distance = np.linalg.norm(delta, axis=1)
         desired = np.where(distance > STILL_DISTANCE_M, np.arctan2(delta[:, 1], delta[:, 0]), state.heading)

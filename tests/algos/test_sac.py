@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from collections.abc import Iterator
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 import torch
 from torch import nn
 
+from distributed_irl.algos import sac as sac_module
 from distributed_irl.algos.sac import (
     SAC,
     _frozen,
@@ -432,3 +434,14 @@ def test_sac_learns_to_reach_the_origin(precision: str) -> None:
     sac = _train_point(seed=0, precision=precision)
     trained_return = _point_return(lambda p: sac.act(p, deterministic=True), np.random.default_rng(1000), 200)
     assert trained_return > -5.0
+
+
+@pytest.mark.parametrize("native", [True, False, None])
+def test_bf16_warns_only_where_the_cpu_would_emulate_it(monkeypatch: pytest.MonkeyPatch, native: bool | None) -> None:
+    monkeypatch.setattr(sac_module, "cpu_has_bf16", lambda: native)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        SAC(8, 2, SACConfig(hidden_sizes=(8,), precision="bf16"), seed=0)
+        SAC(8, 2, SACConfig(hidden_sizes=(8,)), seed=0)  # fp32 never warns
+    expected = ["sac.precision=bf16 on a CPU without AMX or AVX512-BF16"] if native is False else []
+    assert [str(w.message).split(":")[0] for w in caught] == expected

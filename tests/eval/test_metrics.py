@@ -1,12 +1,17 @@
-"""Evaluation metrics on hand-built scenes whose answers are known, and the seed statistics."""
+"""Evaluation metrics on hand-built scenes whose answers are known, the seed statistics, and the paced
+ground truth (on hand-built and real scenes)."""
 
 from __future__ import annotations
+
+import dataclasses
+import json
 
 import numpy as np
 import pytest
 
-from distributed_irl.config import EnvConfig, FeaturesConfig
-from distributed_irl.data.scenes import Scene
+from distributed_irl.cli import main
+from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig
+from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
 from distributed_irl.eval.metrics import (
@@ -17,6 +22,7 @@ from distributed_irl.eval.metrics import (
     seed_means,
     t_interval,
 )
+from distributed_irl.eval.tolerance import paced_ground_truth
 
 FPS = 25.0
 
@@ -165,3 +171,47 @@ def test_levelling_off_is_where_90_percent_of_the_improvement_is_made() -> None:
     steps = np.array([1e3, 1e4, 1e5, 1e6])
     assert levelling_off(steps, np.array([1.0, 0.5, 0.12, 0.1])) == 1e5
     assert np.isnan(levelling_off(steps, np.array([np.nan, 1.0, 1.0, 0.99])))  # no real improvement
+
+
+def test_a_path_walked_faster_runs_into_the_walker_ahead_and_a_slower_one_is_run_into() -> None:
+    # Two people 0.3 m apart on one line at 1 m/s (0.04 m per frame). Walked at 1.25x, the one behind
+    # closes 0.01 m per frame: within 0.2 m from frame 11 until it has passed through, by frame 50.
+    behind, ahead = walker() - np.array([0.3, 0.0]), walker()
+    core = CrowdCore(make_scene([(0, behind), (0, ahead)]), EnvConfig(), FeaturesConfig())
+    assert paced_ground_truth(core, 1.0)["success"] == 1.0
+    faster = paced_ground_truth(core, 1.25)
+    slower = paced_ground_truth(core, 0.8)
+    # Faster: the one behind collides, the one ahead gets away. Slower: the one ahead is run into from
+    # frame 13 to 62 (0.008 m per frame), and neither has arrived when the data end (frame 100).
+    assert faster["success"] == 0.5 and faster["outcome_goal_with_collision"] == 0.5
+    assert faster["num_collisions"] == pytest.approx(39 / 2, abs=1.0)
+    assert slower["success"] == 0.0 and slower["outcome_data_end"] == 1.0
+    assert slower["num_collisions"] == pytest.approx(50 / 2, abs=1.0)
+
+
+def test_the_paced_track_at_pace_1_is_the_next_true_position(data_cfg: DataConfig) -> None:
+    scene = load_scene("students003", data_cfg)
+    core = CrowdCore(scene, EnvConfig(scene="students003"), FeaturesConfig())
+    state, _ = core.reset(np.arange(0, scene.num_pedestrians, 7))
+    for _ in range(30):
+        np.testing.assert_array_equal(
+            core.paced_track_position(state, 1.0),
+            core.ground_truth_position(dataclasses.replace(state, frame=state.frame + 1)),
+        )
+        state, _ = core.step(state, core.ground_truth_action(state, pace=1.1))
+
+
+def test_replay_punishes_the_recorded_paths_walked_10_percent_slower(
+    data_cfg: DataConfig, capsys: pytest.CaptureFixture[str]
+) -> None:
+    paths = [f"data.ucy_dir={data_cfg.ucy_dir}", f"data.cache_dir={data_cfg.cache_dir}"]
+    assert main(["data", "tolerance", "--json", "--scenes", "students003", "--paces", "1,0.9", *paths]) == 0
+    exact, slower = json.loads(capsys.readouterr().out)
+    assert (exact["pace"], slower["pace"]) == (1.0, 0.9)
+    assert exact["episodes"] == slower["episodes"] == 358
+    assert exact["success"] >= 0.95 and exact["num_collisions"] < 0.1  # the ground truth
+    # Measured 0.598 and 9.0 collision steps: nobody makes way for a person who is late.
+    assert slower["success"] < 0.7 and slower["num_collisions"] > 5
+    with pytest.raises(SystemExit):
+        main(["data", "tolerance", "--paces", "1,0", *paths])
+    assert "expected positive paces like 0.9,1,1.1, got '1,0'" in capsys.readouterr().err
