@@ -71,12 +71,14 @@ def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_l
         ray.kill(handle)
 
 
-def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
-    """Once the run has logged its first line, SIGKILL the first process matching `pattern`."""
-    deadline = time.time() + 120
-    while time.time() < deadline and not (metrics.exists() and metrics.read_text().strip()):
+def _kill_first(pattern: str, metrics: Path, killed: list[int], run_over: threading.Event) -> None:
+    """Once the run has logged its first line, SIGKILL the first process matching `pattern`.
+
+    It waits as long as the run lasts (not a fixed time): on a loaded machine the first line can take minutes.
+    """
+    while not run_over.is_set() and not (metrics.exists() and metrics.read_text().strip()):
         time.sleep(0.1)
-    while time.time() < deadline:
+    while not run_over.is_set():
         out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
         if out:
             os.kill(int(out[0]), signal.SIGKILL)
@@ -88,15 +90,19 @@ def _kill_first(pattern: str, metrics: Path, killed: list[int]) -> None:
 def test_killed_rollout_worker_is_restarted(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
     killed: list[int] = []
     metrics = tmp_path / "fault" / "metrics.jsonl"
-    killer = threading.Thread(target=_kill_first, args=("ray::_RolloutWorker", metrics, killed), daemon=True)
+    run_over = threading.Event()
+    killer = threading.Thread(target=_kill_first, args=("ray::_RolloutWorker", metrics, killed, run_over), daemon=True)
     killer.start()
-    run_dir, last = train_ray(
-        # Checkpoints every 60 iterations, inside the 100-step warm-up too: a cut must never wait on
-        # a learner the rate limit holds back.
-        tiny_cfg(*SCHEDULE, "train.name=fault", "train.iterations=1500", "train.checkpoint_every=60"),
-        mode="local",
-        progress=False,
-    )
+    try:
+        run_dir, last = train_ray(
+            # Checkpoints every 60 iterations, inside the 100-step warm-up too: a cut must never wait on
+            # a learner the rate limit holds back.
+            tiny_cfg(*SCHEDULE, "train.name=fault", "train.iterations=1500", "train.checkpoint_every=60"),
+            mode="local",
+            progress=False,
+        )
+    finally:
+        run_over.set()
     killer.join(timeout=1)
     assert killed, "no rollout worker process was found to kill"
     assert last["iteration"] == 1500 and last["worker_restarts"] >= 1
