@@ -8,7 +8,6 @@ No ray, no torch, no I/O.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -261,10 +260,7 @@ class CrowdCore:
         With `pace` != 1 it follows the same path at pace times the recorded speed
         (`paced_track_position`): how a person who walked a little slower or faster would fare.
         """
-        if pace == 1.0:
-            target = self.ground_truth_position(dataclasses.replace(state, frame=state.frame + 1))
-        else:
-            target = self.paced_track_position(state, pace)
+        target = self.paced_track_position(state, pace)  # at pace 1 exactly the next true position
         delta = target - state.pos
         distance = np.linalg.norm(delta, axis=1)
         desired = np.where(distance > STILL_DISTANCE_M, np.arctan2(delta[:, 1], delta[:, 0]), state.heading)
