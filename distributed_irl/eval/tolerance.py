@@ -10,15 +10,14 @@ reference for the learned policies' success on the same scene.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
 
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.eval.evaluate import Evaluator
 from distributed_irl.eval.metrics import episode_metrics, seed_means
 
 TOLERANCE_COLUMNS = (
@@ -44,8 +43,9 @@ def paced_ground_truth(core: CrowdCore, pace: float) -> dict[str, float]:
 
 def replay_tolerance(cfg: ExperimentConfig, scenes: Sequence[str], paces: Sequence[float]) -> list[dict[str, object]]:
     """One row per (scene, pace): scene, pace, episodes and `TOLERANCE_METRICS`, under cfg's env and features."""
-    rows: list[dict[str, object]] = []
-    for scene in scenes:
-        core = CrowdCore(load_scene(scene, cfg.data), dataclasses.replace(cfg.env, scene=scene), cfg.features)
-        rows += [{"scene": scene, "pace": pace, **paced_ground_truth(core, pace)} for pace in paces]
-    return rows
+    cores = Evaluator(cfg.env, cfg.features, cfg.data, list(scenes)).cores  # the test scenes as `evaluate` builds them
+    return [
+        {"scene": scene, "pace": pace, **paced_ground_truth(core, pace)}
+        for scene, core in cores.items()
+        for pace in paces
+    ]
