@@ -3,9 +3,10 @@
 Three trainings of the same config, each `train --mode local` in its own process (its own Ray):
   1. unfaulted, for the wall time;
   2. a rollout worker killed every `every_s` seconds, for the slowdown against (1);
-  3. each fault once, in turn, at even shares of the budget: a rollout worker, the replay actor, the
-     SAC learner, the reward learner, then the driver (its whole process group), which is resumed with
-     `train --resume`.
+  3. each fault once, in turn, at even shares of the first half of the budget (the second half leaves
+     room for the recoveries, which send the run back to its last checkpoint): a rollout worker, the
+     replay actor, the SAC learner, the reward learner, then the driver (its whole process group),
+     which is resumed with `train --resume`.
 For each fault: whether the run went on to its exact budget, the seconds until it logged progress
 again, and the transitions it lost (from the driver's events; for the driver itself, those since the
 last checkpoint up to its last metrics line, a lower bound).
@@ -165,14 +166,14 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
 
 
 def _each_fault_once(config: Path, run_dir: Path, cfg: ExperimentConfig, timeout_s: float) -> list[dict[str, Any]]:
-    """One training; fault k (1-based) strikes once the run has logged (2k - 1) / (2 len(FAULTS) + 2) of its budget."""
+    """One training; fault k (1-based) strikes once the run has logged (2k - 1) / (4 len(FAULTS)) of its budget."""
     metrics, events = run_dir / "metrics.jsonl", run_dir / "events.jsonl"
     process = _start(config, run_dir.name)
     results = []
     for k, fault in enumerate(FAULTS, start=1):
-        at = cfg.train.iterations * (2 * k - 1) // (2 * len(FAULTS) + 2)
+        at = cfg.train.iterations * (2 * k - 1) // (4 * len(FAULTS))
         logged = lambda at=at: any(m["iteration"] >= at for m in _lines(metrics))  # noqa: E731
-        if not _wait_for(logged, process, timeout_s):
+        if not _wait_for(logged, process, timeout_s) or process.poll() is not None:
             results.append({"fault": fault, "survived": False, "reason": "the run stopped before the fault"})
             continue
         lines_before, events_before = len(_lines(metrics)), len(_lines(events))
