@@ -166,6 +166,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         episode_id=np.zeros(size, np.int64),
         policy_version=np.zeros(size, np.int64),
         behaviour_log_prob=np.zeros(size, np.float32),
+        collided=np.zeros(size, bool),
     )
 
     def rate(fn: Any) -> float:

@@ -143,6 +143,10 @@ class EnvConfig:
     """The episode is truncated after this many steps (40 s at 25 fps)."""
     pedestrian_diameter_m: float = 0.2
     """Pedestrians and the agent are discs of this diameter; centres closer than it collide."""
+    end_on_collision: bool = False
+    """Training episodes end (terminated) at their first collision; with irl.absorbing, in an absorbing state of
+    their own whose reward is learned (experts never reach it). Evaluation, the report's renders and the expert
+    demonstrations always run past collisions, so that they count them."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Hand-crafted reward of the SAC baseline."""
 
@@ -287,7 +291,8 @@ class IRLConfig:
     absorbing: bool = True
     """Absorbing states at the goal (Kostrikov et al. 2019, DAC): the reward learns R(absorbing), and a goal
     transition's SAC reward adds gamma / (1 - gamma) * R(absorbing), so a learned reward of either sign no
-    longer biases the agent toward or away from ending its episode. ReplayIRL only: det-MEDIRL's loss does
+    longer biases the agent toward or away from ending its episode. With env.end_on_collision, a collision
+    leads to a second absorbing state, learned the same way. ReplayIRL only: det-MEDIRL's loss does
     not learn R(absorbing), so it ignores this key."""
 
     sac_reward: Literal["r", "log_d"] = "r"

@@ -42,6 +42,7 @@ class EpisodeReplay:
             "episode_id": np.full(capacity, -1, np.int64),
             "policy_version": np.zeros(capacity, np.int64),
             "behaviour_log_prob": np.zeros(capacity, np.float32),
+            "collided": np.zeros(capacity, bool),
         }
         self._cursor = 0
         self.num_added = 0
@@ -118,6 +119,7 @@ class EpisodeReplay:
         picks = rng.integers(len(self._complete_ids), size=num_episodes)
         slots = [self._complete[self._complete_ids[p]] for p in picks]
         flat = np.concatenate(slots)
+        last = [s[-1] for s in slots]
         return EpisodeBatch(
             obs=self._data["obs"][flat],
             action=self._data["action"][flat],
@@ -125,7 +127,8 @@ class EpisodeReplay:
             episode=np.repeat(np.arange(num_episodes), [len(s) for s in slots]),
             num_episodes=num_episodes,
             behaviour_log_prob=self._data["behaviour_log_prob"][flat],
-            terminated=self._data["terminated"][[s[-1] for s in slots]],
+            terminated=self._data["terminated"][last],
+            collided=self._data["collided"][last],
         )
 
     # ----------------------------------------------------------------------- snapshot
@@ -157,6 +160,8 @@ class EpisodeReplay:
         )
         size = len(table)
         for name in _FIELDS:
+            if name not in table.column_names:  # a snapshot older than the field: its zeros stand
+                continue
             column = table.column(name).combine_chunks()
             if isinstance(column.type, pa.FixedSizeListType):
                 replay._data[name][:size] = column.flatten().to_numpy().reshape(size, column.type.list_size)

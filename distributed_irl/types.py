@@ -21,7 +21,7 @@ class TransitionBatch(NamedTuple):
     next_obs: Any
     """(B, F) float32 observation s_{t+1}."""
     terminated: Any
-    """(B,) bool: s_{t+1} is terminal (goal reached)."""
+    """(B,) bool: s_{t+1} is terminal (goal reached, or a collision with env.end_on_collision)."""
     truncated: Any
     """(B,) bool: the episode was cut after s_{t+1} (time or data ran out)."""
     step: Any
@@ -33,6 +33,8 @@ class TransitionBatch(NamedTuple):
     behaviour_log_prob: Any
     """(B,) float32 log pi_b(a_t|s_t) under the policy that chose the action, recorded when it acted
     (the uniform density -A log 2 for warm-up actions)."""
+    collided: Any
+    """(B,) bool: s_{t+1} is terminal because of a collision (env.end_on_collision; `terminated` is set too)."""
 
 
 class EpisodeBatch(NamedTuple):
@@ -55,7 +57,9 @@ class EpisodeBatch(NamedTuple):
     """(M,) float32 log-density of each action under the policy that chose it (0 where none was
     recorded: experts and deterministic roll-outs)."""
     terminated: Any
-    """(E,) bool: the episode ended at its goal (its last state is followed by the absorbing state)."""
+    """(E,) bool: the episode ended at its goal or at a collision (its last state is followed by an absorbing state)."""
+    collided: Any
+    """(E,) bool: the episode ended at a collision (env.end_on_collision): the collision's absorbing state follows."""
 
 
 class Weights(NamedTuple):

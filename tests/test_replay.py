@@ -22,6 +22,7 @@ def chunk(episode_ids: list[int], steps: list[int], ends: list[bool], obs_value:
         episode_id=np.array(episode_ids),
         policy_version=np.zeros(n, np.int64),
         behaviour_log_prob=-np.arange(n, dtype=np.float32) / 4,
+        collided=np.zeros(n, bool),
     )
 
 

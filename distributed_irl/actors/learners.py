@@ -28,7 +28,7 @@ class SACLearner:
     """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}).
 
     With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
-    With `absorbing` (ReplayIRL with `irl.absorbing`), goal transitions also get the absorbing state's value;
+    With `absorbing` (ReplayIRL with `irl.absorbing`), terminal transitions also get their absorbing state's value;
     `sac_reward` is ReplayIRL's `irl.sac_reward`.
     """
 
@@ -63,7 +63,9 @@ class SACLearner:
         if self.reward_net is None:
             return batch
         terminated = batch.terminated if self.absorbing else None
-        rewards = relabel_rewards(self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma, self.sac_reward)
+        rewards = relabel_rewards(
+            self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma, self.sac_reward, batch.collided
+        )
         return batch._replace(reward=rewards)
 
     def update(self, batch: TransitionBatch) -> dict[str, float]:

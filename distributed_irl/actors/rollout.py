@@ -100,6 +100,7 @@ class RolloutWorker:
             step_index = self.env.state.step.copy()
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             done = terminated | truncated
+            collided = terminated & info["collision"] & self.env.core.env_cfg.end_on_collision
             stored_next = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
             parts.append(
                 TransitionBatch(
@@ -113,6 +114,7 @@ class RolloutWorker:
                     episode_id=self.episode_ids.copy(),
                     policy_version=np.full(num_envs, self.policy_version, dtype=np.int64),
                     behaviour_log_prob=log_prob,
+                    collided=collided,
                 )
             )
             self.episode_return += reward
@@ -123,7 +125,7 @@ class RolloutWorker:
                     finished.append(
                         EpisodeStats(
                             success=bool(terminated[i]) and collisions == 0,
-                            goal_reached=bool(terminated[i]),
+                            goal_reached=bool(terminated[i] and not collided[i]),
                             num_collisions=collisions,
                             episode_return=float(self.episode_return[i]),
                             length=int(final["step"][i]),

@@ -24,13 +24,14 @@ import torch
 from distributed_irl.types import EpisodeBatch
 
 
-def absorbing_state(obs_dim: int) -> torch.Tensor:
-    """(1, F) the absorbing state that follows a goal (Kostrikov et al. 2019, DAC), as all-zero features.
+def absorbing_states(obs_dim: int) -> torch.Tensor:
+    """(2, F) the absorbing states (Kostrikov et al. 2019, DAC) that follow a goal (all-zero features) and a
+    collision that ended the episode (all ones; env.end_on_collision).
 
-    Every real risk-feature vector has exactly one 1 in each one-hot block, so the zero vector is
-    distinct from every state the env can produce and needs no extra input dimension.
+    Every real risk-feature vector has exactly one 1 in each one-hot block, so neither vector is a state
+    the env can produce, and they need no extra input dimension.
     """
-    return torch.zeros(1, obs_dim)
+    return torch.stack([torch.zeros(obs_dim), torch.ones(obs_dim)])
 
 
 def relabel_rewards(
@@ -39,25 +40,29 @@ def relabel_rewards(
     terminated: np.ndarray | torch.Tensor | None = None,
     gamma: float = 0.0,
     sac_reward: Literal["r", "log_d"] = "r",
+    collided: np.ndarray | torch.Tensor | None = None,
 ) -> np.ndarray:
     """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient).
 
     With `sac_reward="log_d"`, r_t = log sigmoid(R_theta(s_{t+1})) instead (`irl.sac_reward`).
-    With `terminated` given (absorbing states on), a goal transition also gets
-    gamma / (1 - gamma) * r(absorbing): the discounted value of staying in the absorbing
-    state for ever, so that the TD target, which does not bootstrap past the goal, still sees it.
+    With `terminated` given (absorbing states on), a terminal transition also gets
+    gamma / (1 - gamma) * r(absorbing): the discounted value of staying in its absorbing state for
+    ever (the collision's where `collided` is set, else the goal's), so that the TD target, which does
+    not bootstrap past the end, still sees it.
     """
     with torch.no_grad():
         obs = torch.tensor(next_obs, dtype=torch.float32)  # a copy: Ray's arrays are read-only
-        if terminated is not None:  # one forward pass for the batch and the absorbing state (a row at the end)
-            obs = torch.cat([obs, absorbing_state(obs.shape[1])])
+        if terminated is not None:  # one forward pass for the batch and the absorbing states (rows at the end)
+            obs = torch.cat([obs, absorbing_states(obs.shape[1])])
         rewards = reward_net(obs)
         if sac_reward == "log_d":
             rewards = torch.nn.functional.logsigmoid(rewards)
         if terminated is None:
             return rewards.numpy()
-        done = torch.tensor(terminated, dtype=torch.bool)  # a copy, as above
-        return (rewards[:-1] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * rewards[-1]).numpy()
+        done = torch.tensor(terminated, dtype=torch.bool)  # copies, as above
+        kind = torch.zeros_like(done) if collided is None else torch.tensor(collided, dtype=torch.bool)
+        absorbing = rewards[-2:][kind.long()]
+        return (rewards[:-2] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * absorbing).numpy()
 
 
 def unique_rows(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,12 +98,13 @@ def _with_absorbing(
     reward: torch.Tensor, log_density: torch.Tensor, batch: EpisodeBatch, absorbing_reward: torch.Tensor | None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Each group's per-step rewards, log-densities and times, with one absorbing step after every
-    episode that reached its goal (at time T, its length; no action there, so no density term)."""
+    episode that reached its goal or ended at a collision (at time T, its length; no action there, so no
+    density term). `absorbing_reward` is (2,): R(goal's absorbing state), R(collision's)."""
     if absorbing_reward is None:
         return reward, log_density, batch.step
     length = torch.bincount(batch.episode, minlength=batch.num_episodes)
     ends = length[batch.terminated]
-    reward = torch.cat([reward, absorbing_reward.expand(len(ends))])
+    reward = torch.cat([reward, absorbing_reward[batch.collided[batch.terminated].long()]])
     log_density = torch.cat([log_density, torch.zeros(len(ends))])
     return reward, log_density, torch.cat([batch.step, ends])
 
@@ -126,8 +132,9 @@ def replay_irl_loss(
         gamma: discount of gamma^t.
         discount: "logit" puts gamma^t on R inside the logit (paper); "likelihood" weighs each
             step's log-likelihood by gamma^t (the discounted AIRL likelihood).
-        absorbing_reward: () R_theta(absorbing state), or None without absorbing states. Given, every
-            episode whose `terminated` is set gets one more step, the absorbing state, at t = T.
+        absorbing_reward: (2,) R_theta of the goal's and the collision's absorbing states, or None without
+            absorbing states. Given, every episode whose `terminated` is set gets one more step at t = T,
+            the collision's absorbing state if its `collided` is set, else the goal's.
 
     Returns:
         loss = mean_E sum_t softplus(-logit_t) + mean_B sum_t softplus(logit_t), with
@@ -164,7 +171,8 @@ def replay_irl_loss(
             "discriminator_agent_accuracy": float((agent_logit < 0).float().mean()),
         }
         if absorbing_reward is not None:
-            metrics["reward_absorbing"] = float(absorbing_reward)
+            metrics["reward_absorbing"] = float(absorbing_reward[0])
+            metrics["reward_collision_absorbing"] = float(absorbing_reward[1])
     return loss, metrics
 
 

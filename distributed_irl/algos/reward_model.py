@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from distributed_irl.algos.replay_irl import (
-    absorbing_state,
+    absorbing_states,
     det_medirl_loss,
     expert_log_density,
     feature_rmse,
@@ -34,6 +34,7 @@ def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
         num_episodes=int(batch.num_episodes),
         behaviour_log_prob=torch.tensor(np.asarray(batch.behaviour_log_prob), dtype=torch.float32),
         terminated=torch.tensor(np.asarray(batch.terminated), dtype=torch.bool),
+        collided=torch.tensor(np.asarray(batch.collided), dtype=torch.bool),
     )
 
 
@@ -86,7 +87,7 @@ class RewardModel:
             "behaviour": agent_t.behaviour_log_prob,
             "none": torch.zeros_like(current_log_prob),
         }[self.cfg.density]
-        absorbing = self.net(absorbing_state(self.obs_dim))[0] if self.cfg.absorbing else None
+        absorbing = self.net(absorbing_states(self.obs_dim)) if self.cfg.absorbing else None
         loss, metrics = replay_irl_loss(
             expert_reward,
             expert_t,

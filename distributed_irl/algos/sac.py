@@ -32,7 +32,7 @@ from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.types import TransitionBatch
 
 _FLOAT_FIELDS = ("obs", "action", "reward", "next_obs", "behaviour_log_prob")
-_BOOL_FIELDS = ("terminated", "truncated")
+_BOOL_FIELDS = ("terminated", "truncated", "collided")
 _INT_FIELDS = ("step", "episode_id", "policy_version")
 
 

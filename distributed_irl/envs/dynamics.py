@@ -65,7 +65,7 @@ class Observation:
     reward: np.ndarray
     """(B,) float64 hand-crafted reward of the step that led here (0 at reset)."""
     terminated: np.ndarray
-    """(B,) bool the goal is reached."""
+    """(B,) bool the goal is reached, or (env.end_on_collision) a collision ended the episode."""
     truncated: np.ndarray
     """(B,) bool out of steps or out of data (never together with terminated)."""
     collision: np.ndarray
@@ -211,7 +211,10 @@ class CrowdCore:
         )
         to_goal = state.goal - state.pos
         goal_distance = np.sqrt(to_goal[:, 0] ** 2 + to_goal[:, 1] ** 2)
+        collision = nearest < self.env_cfg.pedestrian_diameter_m
         terminated = goal_distance <= self.env_cfg.goal_radius_m
+        if self.env_cfg.end_on_collision and not at_reset:
+            terminated = terminated | collision
         truncated = ~terminated & ((state.step >= self.env_cfg.max_steps) | (state.frame >= state.end_frame))
         if at_reset:
             reward = np.zeros(len(state.frame))
@@ -230,7 +233,7 @@ class CrowdCore:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
-            collision=nearest < self.env_cfg.pedestrian_diameter_m,
+            collision=collision,
             nearest_distance=nearest,
             num_intimate=intimate,
             num_personal=(distances <= PERSONAL_DISTANCE_M).sum(axis=1) - intimate,

@@ -91,6 +91,7 @@ def run_episodes(
     obs_chunks, action_chunks, episode_chunks, step_chunks = [], [], [], []
     trace_chunks: list[tuple[np.ndarray, ...]] = []
     terminated = np.zeros(num, bool)
+    collided = np.zeros(num, bool)
     time_limit = np.zeros(num, bool)
     collisions = np.zeros(num, np.int64)
     length = np.zeros(num, np.int64)
@@ -108,6 +109,7 @@ def run_episodes(
         if np.any(done):
             ended = alive[done]
             terminated[ended] = obs.terminated[done]
+            collided[ended] = obs.terminated[done] & obs.collision[done] & core.env_cfg.end_on_collision
             time_limit[ended] = obs.truncated[done] & (state.step[done] >= core.env_cfg.max_steps)
             collisions[ended] = state.num_collisions[done]
             length[ended] = state.step[done]
@@ -125,6 +127,8 @@ def run_episodes(
         num_episodes=num,
         behaviour_log_prob=np.zeros(len(order), np.float32),
         terminated=terminated.copy(),
+        collided=collided,
     )
     trace = StepTrace(*(np.concatenate(field)[order] for field in zip(*trace_chunks, strict=True)))
-    return Rollouts(batch, int(length.sum()), pedestrians, terminated, collisions, length, time_limit, closest, trace)
+    reached = terminated & ~collided
+    return Rollouts(batch, int(length.sum()), pedestrians, reached, collisions, length, time_limit, closest, trace)

@@ -666,6 +666,7 @@ def replay_ingest_rate(cfg: ExperimentConfig, num_writers: int = 2, seconds: flo
             episode_id=np.arange(size, dtype=np.int64) // 500,
             policy_version=np.zeros(size, np.int64),
             behaviour_log_prob=np.zeros(size, np.float32),
+            collided=np.zeros(size, bool),
         )
 
         @ray.remote(num_cpus=0)

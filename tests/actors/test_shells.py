@@ -8,6 +8,7 @@ import torch
 from distributed_irl.actors.replay import RateLimiter, ReplayBuffer
 from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig, load_config
+from distributed_irl.replay import EpisodeReplay
 from distributed_irl.runtime.loop import make_rate_limits
 from distributed_irl.runtime.serial import (
     make_reward_learner,
@@ -93,3 +94,29 @@ def test_shells_collect_add_sample_update(experiment_cfg: ExperimentConfig) -> N
     # Newer weights reach the worker; older ones are ignored.
     worker.set_weights(sac.weights())
     assert worker.policy_version == 1
+
+
+def test_a_collision_ending_reaches_the_reward_learner_as_collided(experiment_cfg: ExperimentConfig) -> None:
+    cfg = dataclasses.replace(
+        load_config(None, ["sac.hidden_sizes=[16]", "env.end_on_collision=true", "env.max_steps=30"]),
+        data=experiment_cfg.data,
+    )
+    seeds = run_seeds(cfg)
+    worker = RolloutWorker(**worker_kwargs(cfg, seeds, 0, 1))
+    state = worker.env.state
+    assert state is not None
+    # Stand where another pedestrian walks at the next frame: the step collides and ends the episode.
+    ped_pos, _, mask = worker.env.core.pedestrians_at(state.frame + 1, state.pedestrian)
+    other = ped_pos[0][np.flatnonzero(mask[0])[0]]
+    worker.env.state = dataclasses.replace(state, pos=other[None].copy(), prev_pos=other[None].copy(), step=state.step)
+    chunk = worker.collect(1, random=True)
+    t = chunk.transitions
+    assert t.terminated[0] and t.collided[0] and not t.truncated[0]
+    (stats,) = chunk.episodes
+    assert not stats.goal_reached and not stats.success and stats.num_collisions == 1
+    replay = EpisodeReplay(100, worker.env.core.num_features, 2)
+    replay.add(t)
+    episodes = replay.sample_episodes(1, np.random.default_rng(0))
+    assert episodes.terminated[0] and episodes.collided[0]
+    restored = EpisodeReplay.from_arrow(replay.to_arrow())  # the flag survives a snapshot
+    assert restored.sample_episodes(1, np.random.default_rng(0)).collided[0]

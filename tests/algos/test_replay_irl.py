@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from distributed_irl.algos.replay_irl import (
-    absorbing_state,
+    absorbing_states,
     det_medirl_loss,
     expert_log_density,
     feature_rmse,
@@ -22,7 +22,12 @@ from distributed_irl.nets.reward import RewardNet
 from distributed_irl.types import EpisodeBatch
 
 
-def episodes(lengths: list[int], obs: torch.Tensor | None = None, terminated: list[bool] | None = None) -> EpisodeBatch:
+def episodes(
+    lengths: list[int],
+    obs: torch.Tensor | None = None,
+    terminated: list[bool] | None = None,
+    collided: list[bool] | None = None,
+) -> EpisodeBatch:
     step = torch.cat([torch.arange(n) for n in lengths])
     episode = torch.cat([torch.full((n,), i) for i, n in enumerate(lengths)])
     total = int(sum(lengths))
@@ -34,6 +39,7 @@ def episodes(lengths: list[int], obs: torch.Tensor | None = None, terminated: li
         num_episodes=len(lengths),
         behaviour_log_prob=torch.zeros(total),
         terminated=torch.tensor(terminated if terminated is not None else [False] * len(lengths)),
+        collided=torch.tensor(collided if collided is not None else [False] * len(lengths)),
     )
 
 
@@ -61,6 +67,7 @@ def _toy_episodes(
         num_episodes=len(lengths),
         behaviour_log_prob=np.full(total, log_prob, np.float32),
         terminated=np.zeros(len(lengths), bool),
+        collided=np.zeros(len(lengths), bool),
     )
 
 
@@ -110,7 +117,7 @@ def test_absorbing_state_adds_one_step_after_each_goal() -> None:
     agent = episodes([1, 2], terminated=[False, True])
     r_expert, r_agent = torch.tensor([0.5, -1.0, 2.0]), torch.tensor([0.3, 0.1, -0.4])
     log_pi = torch.tensor([-0.5, 0.2, 1.0])
-    absorbing = torch.tensor(0.7)
+    absorbing = torch.tensor([0.7, -3.0])  # the goal's, the collision's (no episode here ends at one)
     loss, metrics = replay_irl_loss(r_expert, expert, r_agent, agent, log_pi, log_pe, gamma, "logit", absorbing)
     # The absorbing steps come at t = T (2 for the expert, 2 for the agent) with no density term.
     e_logits = [0.5 - log_pe, gamma * -1.0 - log_pe, 2.0 - log_pe, gamma**2 * 0.7]
@@ -126,16 +133,39 @@ def test_absorbing_state_adds_one_step_after_each_goal() -> None:
     assert float(plain) == pytest.approx(float(none_ended))
 
 
-def test_absorbing_relabel_adds_the_discounted_absorbing_value_at_the_goal() -> None:
+def test_an_episode_ended_at_a_collision_gets_the_collision_absorbing_step() -> None:
+    gamma = 0.9
+    expert = episodes([2], terminated=[True])
+    # Agent: one episode at its goal after 1 step, one ended at a collision after 2 steps.
+    agent = episodes([1, 2], terminated=[True, True], collided=[False, True])
+    r_expert, r_agent = torch.tensor([0.5, -1.0]), torch.tensor([0.3, 0.1, -0.4])
+    absorbing = torch.tensor([0.7, -3.0], requires_grad=True)
+    loss, metrics = replay_irl_loss(r_expert, expert, r_agent, agent, torch.zeros(3), 0.0, gamma, "logit", absorbing)
+    e_logits = [0.5, gamma * -1.0, gamma**2 * 0.7]
+    a_logits = [0.3, gamma**1 * 0.7, 0.1, gamma * -0.4, gamma**2 * -3.0]
+    expected = sum(softplus(-x) for x in e_logits) / 1 + sum(softplus(x) for x in a_logits) / 2
+    assert abs(float(loss) - expected) < 1e-6
+    assert metrics["reward_collision_absorbing"] == pytest.approx(-3.0)
+    loss.backward()
+    assert absorbing.grad is not None and absorbing.grad[1] > 0  # only replay reaches it: descent lowers it
+
+
+def test_absorbing_relabel_adds_the_discounted_absorbing_value_of_each_ending() -> None:
     net = RewardNet(3, (4,))
     next_obs = np.eye(3, dtype=np.float32)
-    terminated = np.array([False, True, False])
+    terminated = np.array([False, True, True])
+    collided = np.array([False, False, True])
     gamma = 0.99
     with torch.no_grad():
         plain = net(torch.as_tensor(next_obs)).numpy()
-        absorbing = float(net(absorbing_state(3))[0])
-    relabelled = relabel_rewards(net, next_obs, terminated, gamma)
-    np.testing.assert_allclose(relabelled, plain + terminated * gamma / (1 - gamma) * absorbing, rtol=1e-5, atol=1e-5)
+        goal, collision = net(absorbing_states(3)).numpy()
+    relabelled = relabel_rewards(net, next_obs, terminated, gamma, collided=collided)
+    expected = plain + gamma / (1 - gamma) * np.array([0.0, goal, collision])
+    np.testing.assert_allclose(relabelled, expected, rtol=1e-5, atol=1e-5)
+    # Without `collided` every ending is a goal's.
+    np.testing.assert_allclose(
+        relabel_rewards(net, next_obs, terminated, gamma), plain + 99 * np.array([0, goal, goal]), rtol=1e-5, atol=1e-5
+    )
     np.testing.assert_array_equal(relabel_rewards(net, next_obs), plain)
 
 
@@ -240,13 +270,14 @@ def test_deduplicated_update_equals_the_plain_loss(density: str, absorbing: bool
     model = RewardModel(6, 2, cfg, seed=0)
     policy = TanhGaussianPolicy(6, 2, (8,), -20.0, 2.0)
 
-    def batch(n: int, terminated: bool) -> EpisodeBatch:
+    def batch(n: int, collided: bool) -> EpisodeBatch:
         obs = (rng.random((n, 6)) < 0.3).astype(np.float32)
         action = rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32)
         behaviour = rng.normal(size=n).astype(np.float32)
-        return EpisodeBatch(obs, action, np.arange(n), np.zeros(n, np.int64), 1, behaviour, np.array([terminated]))
+        ends = np.array([True]), np.array([collided])
+        return EpisodeBatch(obs, action, np.arange(n), np.zeros(n, np.int64), 1, behaviour, *ends)
 
-    expert, agent = batch(40, True), batch(30, True)
+    expert, agent = batch(40, False), batch(30, True)  # the expert reached its goal, the agent ended at a collision
     e = torch.as_tensor(expert.obs)
     a = torch.as_tensor(agent.obs)
     with torch.no_grad():
@@ -258,11 +289,11 @@ def test_deduplicated_update_equals_the_plain_loss(density: str, absorbing: bool
             model.net(e),
             episodes([40], e, terminated=[True]),
             model.net(a),
-            episodes([30], a, terminated=[True]),
+            episodes([30], a, terminated=[True], collided=[True]),
             density_term,
             model.log_expert_density,
             cfg.gamma,
-            absorbing_reward=model.net(absorbing_state(6))[0] if absorbing else None,
+            absorbing_reward=model.net(absorbing_states(6)) if absorbing else None,
         )
     metrics = model.update_replay_irl(expert, agent, policy)
     assert abs(metrics["reward_loss"] - float(expected)) < 1e-4

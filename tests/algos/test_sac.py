@@ -52,6 +52,7 @@ def _random_batch(rng: np.random.Generator, size: int, obs_dim: int, action_dim:
         episode_id=zeros,
         policy_version=zeros,
         behaviour_log_prob=np.zeros(size, np.float32),
+        collided=np.zeros(size, bool),
     )
 
 
@@ -172,6 +173,7 @@ def test_td_target_stops_bootstrapping_only_when_terminated() -> None:
         episode_id=zeros,
         policy_version=zeros,
         behaviour_log_prob=torch.zeros(3),
+        collided=torch.zeros(3, dtype=torch.bool),
     )
     y = td_target(q_target, policy, batch, gamma=0.9, alpha=0.0)
     torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 3.0, 2.0, -1.0 + 0.9 * 3.0]))
@@ -242,7 +244,10 @@ def test_alpha_loss_gradient_sign(log_prob: float, alpha_grows: bool) -> None:
 
 def test_to_tensor_batch_dtypes(rng: np.random.Generator) -> None:
     batch = to_tensor_batch(_random_batch(rng, 4, 3)._replace(reward=np.arange(4.0)))
-    assert [t.dtype for t in batch] == [torch.float32] * 4 + [torch.bool] * 2 + [torch.int64] * 3 + [torch.float32]
+    assert [t.dtype for t in batch] == [torch.float32] * 4 + [torch.bool] * 2 + [torch.int64] * 3 + [
+        torch.float32,
+        torch.bool,
+    ]
     assert batch.obs.shape == (4, 3) and batch.reward.tolist() == [0.0, 1.0, 2.0, 3.0]
     assert to_tensor_batch(batch).obs is batch.obs  # tensors of the right dtype pass through
 
@@ -418,7 +423,17 @@ def _train_point(
             terminated = np.zeros(cfg.batch_size, bool)
             sac.update(
                 TransitionBatch(
-                    obs[i], action[i], reward[i], next_obs[i], terminated, truncated[i], zeros, zeros, zeros, zeros
+                    obs[i],
+                    action[i],
+                    reward[i],
+                    next_obs[i],
+                    terminated,
+                    truncated[i],
+                    zeros,
+                    zeros,
+                    zeros,
+                    zeros,
+                    terminated,
                 )
             )
     return sac

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -127,21 +128,41 @@ def test_truncation_after_max_steps(scene: Scene, experiment_cfg: ExperimentConf
         assert not terminated and truncated == (step == 20)
 
 
-def test_collision_is_counted_and_does_not_end_the_episode(env: CrowdNavEnv, scene: Scene) -> None:
+def _walk_into_a_pedestrian(env: CrowdNavEnv) -> dict[str, Any]:
+    """Put the agent where another pedestrian will be at the next frame, stand still; the step's info."""
     import dataclasses
 
     env.reset(options={"pedestrian": 0})
     state = env.state
-    # Put the agent exactly where another pedestrian will be at the next frame, and stand still.
     ped_pos, _, mask = env.core.pedestrians_at(state.frame + 1, state.pedestrian)
     other = ped_pos[0][np.flatnonzero(mask[0])[0]]
     env.state = dataclasses.replace(state, pos=other[None].copy(), prev_pos=other[None].copy())
     _, reward, terminated, truncated, info = env.step(np.array([-1.0, 0.0], np.float32))
+    return {"reward": reward, "terminated": terminated, "truncated": truncated, **info}
+
+
+def test_collision_is_counted_and_does_not_end_the_episode(env: CrowdNavEnv, scene: Scene) -> None:
+    info = _walk_into_a_pedestrian(env)
     assert info["collision"] and info["num_collisions"] == 1 and info["nearest_distance"] < 1e-9
-    assert not terminated and not truncated
-    assert reward == pytest.approx(-1.0, abs=0.01)  # R_col, with only a sliver of approach reward
+    assert not info["terminated"] and not info["truncated"]
+    assert info["reward"] == pytest.approx(-1.0, abs=0.01)  # R_col, with only a sliver of approach reward
     _, _, _, _, info = env.step(np.array([1.0, 0.0], np.float32))
     assert info["num_collisions"] == 1 + int(info["collision"])
+
+
+def test_end_on_collision_ends_a_training_episode_but_never_an_evaluation(
+    scene: Scene, experiment_cfg: ExperimentConfig
+) -> None:
+    import dataclasses
+
+    from distributed_irl.eval.evaluate import Evaluator
+
+    cfg = dataclasses.replace(experiment_cfg.env, end_on_collision=True)
+    info = _walk_into_a_pedestrian(CrowdNavEnv(scene, cfg, experiment_cfg.features))
+    assert info["collision"] and info["num_collisions"] == 1
+    assert info["terminated"] and not info["truncated"] and info["goal_distance"] > cfg.goal_radius_m
+    evaluator = Evaluator(cfg, experiment_cfg.features, experiment_cfg.data, ["students001"])
+    assert not evaluator.cores["students001"].env_cfg.end_on_collision  # evaluation counts every collision
 
 
 def test_vector_env_matches_single_envs(scene: Scene, experiment_cfg: ExperimentConfig) -> None:
