@@ -144,7 +144,7 @@ def test_an_episode_ended_at_a_collision_gets_the_collision_absorbing_step() -> 
     e_logits = [0.5, gamma * -1.0, gamma**2 * 0.7]
     a_logits = [0.3, gamma**1 * 0.7, 0.1, gamma * -0.4, gamma**2 * -3.0]
     expected = sum(softplus(-x) for x in e_logits) / 1 + sum(softplus(x) for x in a_logits) / 2
-    assert abs(float(loss) - expected) < 1e-6
+    assert abs(float(loss.detach()) - expected) < 1e-6
     assert metrics["reward_collision_absorbing"] == pytest.approx(-3.0)
     loss.backward()
     assert absorbing.grad is not None and absorbing.grad[1] > 0  # only replay reaches it: descent lowers it
