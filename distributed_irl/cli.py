@@ -182,8 +182,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     else:
         cfg = _config(args)
     (scene_name,) = _scene_names(cfg, [args.scene])
-    env_cfg = dataclasses.replace(cfg.env, end_on_collision=False)  # a render runs past collisions, as evaluation does
-    env = CrowdNavEnv(load_scene(scene_name, cfg.data), env_cfg, cfg.features, render_mode="rgb_array")
+    env = CrowdNavEnv(load_scene(scene_name, cfg.data), cfg.env, cfg.features, render_mode="rgb_array")
     if not 0 <= args.pedestrian < env.num_pedestrians:
         raise CommandError(
             f"--pedestrian {args.pedestrian} is not in [0, {env.num_pedestrians}) for scene {scene_name}"

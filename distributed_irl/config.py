@@ -144,9 +144,9 @@ class EnvConfig:
     pedestrian_diameter_m: float = 0.2
     """Pedestrians and the agent are discs of this diameter; centres closer than it collide."""
     end_on_collision: bool = False
-    """Training episodes end (terminated) at their first collision; with irl.absorbing, in an absorbing state of
-    their own whose reward is learned (experts never reach it). Evaluation, the report's renders and the expert
-    demonstrations always run past collisions, so that they count them."""
+    """Training episodes (the rollout workers') end (terminated) at their first collision; with irl.absorbing, in
+    an absorbing state of their own whose reward is learned (experts never reach it). Evaluation, renders and the
+    expert demonstrations always run past collisions, so that they count them."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Hand-crafted reward of the SAC baseline."""
 

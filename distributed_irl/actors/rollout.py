@@ -47,7 +47,7 @@ class RolloutWorker:
     ) -> None:
         env_seq, action_seq, noise_seq, rollout_seq = seed.spawn(4)
         scene = load_scene(env_cfg.scene, data_cfg)
-        self.env = CrowdNavVectorEnv(num_envs, scene, env_cfg, features_cfg)
+        self.env = CrowdNavVectorEnv(num_envs, scene, env_cfg, features_cfg, end_on_collision=env_cfg.end_on_collision)
         self.obs, _ = self.env.reset(seed=int(env_seq.generate_state(1)[0]))
         with torch.random.fork_rng():  # a placeholder until the learner's weights arrive
             self.policy = TanhGaussianPolicy(
@@ -100,7 +100,7 @@ class RolloutWorker:
             step_index = self.env.state.step.copy()
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             done = terminated | truncated
-            collided = terminated & info["collision"] & self.env.core.env_cfg.end_on_collision
+            collided = info["collided"]
             stored_next = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
             parts.append(
                 TransitionBatch(

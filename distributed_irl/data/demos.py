@@ -9,7 +9,6 @@ Parquet next to the scene, keyed by the scene's cache key and the feature and en
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -133,8 +132,7 @@ def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cf
     """Expert demonstrations of a scene, built and cached on first use."""
     path = demos_cache_path(scene, data_cfg, env_cfg, features_cfg)
     if not path.exists():
-        # Whole expert episodes, whatever the training env does at a collision.
-        core = CrowdCore(load_scene(scene, data_cfg), dataclasses.replace(env_cfg, end_on_collision=False), features_cfg)
+        core = CrowdCore(load_scene(scene, data_cfg), env_cfg, features_cfg)
         demos = compute_demos(core, env_cfg.max_steps)
         lengths = np.diff(demos.episode_offsets)
         flat = pa.array(demos.features.astype(np.uint8).reshape(-1), pa.uint8())

@@ -17,12 +17,13 @@ def make_core(
     env_cfg: EnvConfig | None,
     features_cfg: FeaturesConfig | None,
     data_cfg: DataConfig | None,
+    end_on_collision: bool = False,
 ) -> CrowdCore:
     """Build the crowd core from a scene (name or loaded) and the configs (defaults when None)."""
     env_cfg = env_cfg or EnvConfig()
     if not isinstance(scene, Scene):
         scene = load_scene(scene or env_cfg.scene, data_cfg or DataConfig())
-    return CrowdCore(scene, env_cfg, features_cfg or FeaturesConfig())
+    return CrowdCore(scene, env_cfg, features_cfg or FeaturesConfig(), end_on_collision)
 
 
 def episode_info(obs: Observation, state: CrowdState, index: int) -> dict[str, Any]:

@@ -45,10 +45,11 @@ class CrowdNavVectorEnv(VectorEnv):
         env_cfg: EnvConfig | None = None,
         features_cfg: FeaturesConfig | None = None,
         data_cfg: DataConfig | None = None,
+        end_on_collision: bool = False,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.core = make_core(scene, env_cfg, features_cfg, data_cfg)
+        self.core = make_core(scene, env_cfg, features_cfg, data_cfg, end_on_collision)
         self.num_envs = num_envs
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.single_observation_space = gym.spaces.Box(0.0, 1.0, (self.core.num_features,), np.float32)
@@ -115,5 +116,6 @@ class CrowdNavVectorEnv(VectorEnv):
             "num_intimate": obs.num_intimate,
             "num_personal": obs.num_personal,
             "collision": obs.collision,
+            "collided": obs.collided,
             "num_collisions": state.num_collisions,
         }

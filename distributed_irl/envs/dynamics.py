@@ -65,11 +65,13 @@ class Observation:
     reward: np.ndarray
     """(B,) float64 hand-crafted reward of the step that led here (0 at reset)."""
     terminated: np.ndarray
-    """(B,) bool the goal is reached, or (env.end_on_collision) a collision ended the episode."""
+    """(B,) bool the goal is reached, or a collision ended the episode (`collided`)."""
     truncated: np.ndarray
     """(B,) bool out of steps or out of data (never together with terminated)."""
     collision: np.ndarray
     """(B,) bool a pedestrian centre is closer than one diameter."""
+    collided: np.ndarray
+    """(B,) bool a collision ended the episode (a core built with `end_on_collision`; `terminated` is set too)."""
     nearest_distance: np.ndarray
     """(B,) float64 metres to the nearest present pedestrian (inf if none)."""
     num_intimate: np.ndarray
@@ -121,11 +123,18 @@ def _initial_heading(positions: np.ndarray) -> float:
 
 
 class CrowdCore:
-    """A scene's pedestrians replayed frame by frame, with one of them replaced by the agent."""
+    """A scene's pedestrians replayed frame by frame, with one of them replaced by the agent.
 
-    def __init__(self, scene: Scene, env_cfg: EnvConfig, features_cfg: FeaturesConfig) -> None:
+    `end_on_collision` (the training workers pass `env.end_on_collision`) ends an episode at its first
+    collision; every other user of the core (evaluation, renders, demonstrations) runs past collisions.
+    """
+
+    def __init__(
+        self, scene: Scene, env_cfg: EnvConfig, features_cfg: FeaturesConfig, end_on_collision: bool = False
+    ) -> None:
         self.scene = scene
         self.env_cfg = env_cfg
+        self.end_on_collision = end_on_collision
         self.features_cfg = features_cfg
         self.dt = scene.dt
         self.num_features = feature_dim(features_cfg)
@@ -212,9 +221,8 @@ class CrowdCore:
         to_goal = state.goal - state.pos
         goal_distance = np.sqrt(to_goal[:, 0] ** 2 + to_goal[:, 1] ** 2)
         collision = nearest < self.env_cfg.pedestrian_diameter_m
-        terminated = goal_distance <= self.env_cfg.goal_radius_m
-        if self.env_cfg.end_on_collision and not at_reset:
-            terminated = terminated | collision
+        collided = collision & (self.end_on_collision and not at_reset)
+        terminated = (goal_distance <= self.env_cfg.goal_radius_m) | collided
         truncated = ~terminated & ((state.step >= self.env_cfg.max_steps) | (state.frame >= state.end_frame))
         if at_reset:
             reward = np.zeros(len(state.frame))
@@ -234,6 +242,7 @@ class CrowdCore:
             terminated=terminated,
             truncated=truncated,
             collision=collision,
+            collided=collided,
             nearest_distance=nearest,
             num_intimate=intimate,
             num_personal=(distances <= PERSONAL_DISTANCE_M).sum(axis=1) - intimate,

@@ -109,7 +109,7 @@ def run_episodes(
         if np.any(done):
             ended = alive[done]
             terminated[ended] = obs.terminated[done]
-            collided[ended] = obs.terminated[done] & obs.collision[done] & core.env_cfg.end_on_collision
+            collided[ended] = obs.collided[done]
             time_limit[ended] = obs.truncated[done] & (state.step[done] >= core.env_cfg.max_steps)
             collisions[ended] = state.num_collisions[done]
             length[ended] = state.step[done]

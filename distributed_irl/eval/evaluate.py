@@ -62,11 +62,7 @@ class Evaluator:
         torch.set_num_threads(torch_threads)
         self.features_cfg = features_cfg
         self.cores = {
-            name: CrowdCore(
-                load_scene(name, data_cfg),
-                dataclasses.replace(env_cfg, scene=name, end_on_collision=False),
-                features_cfg,
-            )
+            name: CrowdCore(load_scene(name, data_cfg), dataclasses.replace(env_cfg, scene=name), features_cfg)
             for name in scenes
         }
 

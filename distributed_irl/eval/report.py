@@ -270,9 +270,7 @@ def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
     panels = []
     for method in [GROUND_TRUTH, *methods]:
         run = runs[0] if method == GROUND_TRUTH else first[method]
-        core = CrowdCore(
-            scene_data, dataclasses.replace(run.cfg.env, scene=scene, end_on_collision=False), run.cfg.features
-        )
+        core = CrowdCore(scene_data, dataclasses.replace(run.cfg.env, scene=scene), run.cfg.features)
         panels.append((core, episode_actor(core, None if method == GROUND_TRUTH else load_policy(run.dir)[1])))
     renderer = SceneRenderer(scene_data)
     frames = []

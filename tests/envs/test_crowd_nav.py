@@ -128,16 +128,17 @@ def test_truncation_after_max_steps(scene: Scene, experiment_cfg: ExperimentConf
         assert not terminated and truncated == (step == 20)
 
 
-def _walk_into_a_pedestrian(env: CrowdNavEnv) -> dict[str, Any]:
+def _walk_into_a_pedestrian(env: CrowdNavEnv | CrowdNavVectorEnv) -> dict[str, Any]:
     """Put the agent where another pedestrian will be at the next frame, stand still; the step's info."""
     import dataclasses
 
-    env.reset(options={"pedestrian": 0})
+    env.reset(options={"pedestrian": 0} if isinstance(env, CrowdNavEnv) else {"pedestrians": np.array([0])})
     state = env.state
     ped_pos, _, mask = env.core.pedestrians_at(state.frame + 1, state.pedestrian)
     other = ped_pos[0][np.flatnonzero(mask[0])[0]]
     env.state = dataclasses.replace(state, pos=other[None].copy(), prev_pos=other[None].copy())
-    _, reward, terminated, truncated, info = env.step(np.array([-1.0, 0.0], np.float32))
+    action = np.array([-1.0, 0.0], np.float32)
+    _, reward, terminated, truncated, info = env.step(action if isinstance(env, CrowdNavEnv) else action[None])
     return {"reward": reward, "terminated": terminated, "truncated": truncated, **info}
 
 
@@ -158,11 +159,15 @@ def test_end_on_collision_ends_a_training_episode_but_never_an_evaluation(
     from distributed_irl.eval.evaluate import Evaluator
 
     cfg = dataclasses.replace(experiment_cfg.env, end_on_collision=True)
+    training = CrowdNavVectorEnv(1, scene, cfg, experiment_cfg.features, end_on_collision=True)  # as a worker builds it
+    info = _walk_into_a_pedestrian(training)
+    assert info["collision"][0] and info["collided"][0] and info["num_collisions"][0] == 1
+    assert info["terminated"][0] and not info["truncated"][0] and info["goal_distance"][0] > cfg.goal_radius_m
+    # Built from the same config, the env users and evaluation read run past the collision.
     info = _walk_into_a_pedestrian(CrowdNavEnv(scene, cfg, experiment_cfg.features))
-    assert info["collision"] and info["num_collisions"] == 1
-    assert info["terminated"] and not info["truncated"] and info["goal_distance"] > cfg.goal_radius_m
+    assert info["collision"] and not info["terminated"]
     evaluator = Evaluator(cfg, experiment_cfg.features, experiment_cfg.data, ["students001"])
-    assert not evaluator.cores["students001"].env_cfg.end_on_collision  # evaluation counts every collision
+    assert not evaluator.cores["students001"].end_on_collision  # evaluation counts every collision
 
 
 def test_vector_env_matches_single_envs(scene: Scene, experiment_cfg: ExperimentConfig) -> None:
