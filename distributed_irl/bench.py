@@ -252,11 +252,41 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
     }
 
 
+def _steady_rate(run_dir: Any, after_iteration: int) -> float:
+    """Iterations/s between the first and the last metrics line past `after_iteration`."""
+    from distributed_irl.runtime.run_dir import read_metrics
+
+    lines = [m for m in read_metrics(run_dir) if m["iteration"] > after_iteration]
+    if len(lines) < 2:
+        raise ValueError(
+            f"--iterations: too short for a rate past the warm-up (iteration {after_iteration}); "
+            "give more iterations or a smaller train.log_every"
+        )
+    first, last = lines[0], lines[-1]
+    return (last["iteration"] - first["iteration"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
+
+
+def _bench_train(cfg: ExperimentConfig, root: str, name: str, iterations: int, warmup_steps: int) -> ExperimentConfig:
+    """`cfg` as a ReplayIRL run of `iterations` in `root`, checkpointed only at its end."""
+    train = dataclasses.replace(
+        cfg.train,
+        algo="replay_irl",
+        iterations=iterations,
+        warmup_steps=warmup_steps,
+        runs_dir=root,
+        checkpoint_every=iterations,
+        name=name,
+    )
+    return dataclasses.replace(cfg, train=train)
+
+
 def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: int = 1000) -> dict[str, Any]:
     """ReplayIRL in local mode and in serial mode on this machine, against the standalone SAC update rate.
 
     Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
-    averaged over the metrics lines after warm-up. Run directories go to a temporary folder.
+    averaged over the metrics lines after warm-up. The standalone rate is measured before and after
+    the runs and averaged, since a shared host's speed drifts over minutes. Run directories go to a
+    temporary folder.
     """
     import tempfile
 
@@ -264,33 +294,128 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     from distributed_irl.runtime.run_dir import read_metrics
     from distributed_irl.runtime.serial import train_serial
 
-    def steady_rate(run_dir: Any) -> float:
-        lines = [m for m in read_metrics(run_dir) if m["iteration"] > warmup_steps + cfg.train.log_every]
-        first, last = lines[0], lines[-1]
-        return (last["iteration"] - first["iteration"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
-
-    standalone = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
+    after = warmup_steps // cfg.train.num_envs + cfg.train.log_every
+    before = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
     with tempfile.TemporaryDirectory() as root:
-        train = dataclasses.replace(
-            cfg.train,
-            algo="replay_irl",
-            iterations=iterations,
-            warmup_steps=warmup_steps,
-            runs_dir=root,
-            checkpoint_every=iterations,
-        )
-        local_dir, _ = train_ray(
-            dataclasses.replace(cfg, train=dataclasses.replace(train, name="local")), mode="local", progress=False
-        )
-        local = steady_rate(local_dir)
-        serial_dir, _ = train_serial(
-            dataclasses.replace(cfg, train=dataclasses.replace(train, name="serial")), progress=False
-        )
-        serial = steady_rate(serial_dir)
+        local_cfg = _bench_train(cfg, root, "local", iterations, warmup_steps)
+        local_dir, _ = train_ray(local_cfg, mode="local", progress=False)
+        local = _steady_rate(local_dir, after)
+        lines = [m for m in read_metrics(local_dir) if m["iteration"] > after]
+        waits = [m["sac_wait_share"] for m in lines if "sac_wait_share" in m]
+        serial_dir, _ = train_serial(_bench_train(cfg, root, "serial", iterations, warmup_steps), progress=False)
+        serial = _steady_rate(serial_dir, after)
+    later = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
+    standalone = (before + later) / 2
     return {
         "local_iterations_per_s": round(local, 2),
         "serial_iterations_per_s": round(serial, 2),
-        "standalone_sac_updates_per_s": standalone,
+        "standalone_sac_updates_per_s": round(standalone, 2),
+        "standalone_sac_before_after": [before, later],
         "ratio_local_to_standalone_sac": round(local / standalone, 3),
+        "local_sac_wait_share": round(float(np.mean(waits)), 4) if waits else None,
         "num_rollout_workers": cfg.runtime.num_rollout_workers,
+    }
+
+
+def _serial_rate(cfg: ExperimentConfig, after_iteration: int) -> float:
+    """Train `cfg` serially (in a child process of `bench_jobs`) and return its steady iterations/s."""
+    from distributed_irl.runtime.serial import train_serial
+
+    run_dir, _ = train_serial(cfg, progress=False)
+    return _steady_rate(run_dir, after_iteration)
+
+
+def bench_jobs(cfg: ExperimentConfig, jobs: int, iterations: int = 3000, warmup_steps: int = 1000) -> dict[str, Any]:
+    """Serial ReplayIRL runs side by side, as `scripts/reproduce_paper.sh --jobs` starts them: `jobs` at once
+    (separate processes, seeds 0..jobs-1), each one's iterations/s against a lone run's (run before and
+    after them, averaged)."""
+    import multiprocessing
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    after = warmup_steps // cfg.train.num_envs + cfg.train.log_every
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter each, like separate commands
+    with tempfile.TemporaryDirectory() as root:
+
+        def lone(name: str) -> float:
+            run = _bench_train(cfg, root, name, iterations, warmup_steps)
+            with ProcessPoolExecutor(1, mp_context=context) as pool:
+                return pool.submit(_serial_rate, run, after).result()
+
+        before = lone("lone-before")
+        runs = [
+            dataclasses.replace(_bench_train(cfg, root, f"job-{i}", iterations, warmup_steps), seed=i)
+            for i in range(jobs)
+        ]
+        with ProcessPoolExecutor(jobs, mp_context=context) as pool:
+            rates = list(pool.map(_serial_rate, runs, [after] * jobs))
+        later = lone("lone-after")
+    lone_rate = (before + later) / 2  # before and after the side-by-side runs: a shared host's speed drifts
+    return {
+        "lone_iterations_per_s": round(lone_rate, 2),
+        "lone_before_after": [round(before, 2), round(later, 2)],
+        "concurrent_iterations_per_s": [round(rate, 2) for rate in rates],
+        "ratio_to_lone": [round(rate / lone_rate, 3) for rate in rates],
+        "jobs": jobs,
+        "cpus": os.cpu_count(),
+    }
+
+
+def bench_deploy(cfg: ExperimentConfig, num_people: int = 50, seconds: float = 3.0) -> dict[str, Any]:
+    """`Navigator` control steps (risk features + the ONNX policy) for one robot among `num_people`, one core.
+
+    The policy is the configured network at its initial weights (the cost does not depend on them).
+    The robot walks toward a goal 10 m ahead through people placed uniformly within 6 m and walking
+    at 1.3 m/s in random directions, so the features see near and far people alike.
+    """
+    with one_core():
+        return _bench_deploy(cfg, num_people, seconds)
+
+
+def _bench_deploy(cfg: ExperimentConfig, num_people: int, seconds: float) -> dict[str, Any]:
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from distributed_irl.deploy import DeployConstants, Navigator, onnx_policy_bytes
+    from distributed_irl.features.risk import feature_dim
+    from distributed_irl.nets.policy import TanhGaussianPolicy
+
+    torch.manual_seed(cfg.seed)
+    sac = cfg.sac
+    policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    constants = DeployConstants.from_config(cfg)
+    rng = np.random.default_rng(cfg.seed)
+    radius = 6.0 * np.sqrt(rng.random(num_people))
+    angle = rng.uniform(-np.pi, np.pi, num_people)
+    start_people = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    walk = rng.uniform(-np.pi, np.pi, num_people)
+    velocities = 1.3 * np.stack([np.cos(walk), np.sin(walk)], axis=1)
+    with tempfile.TemporaryDirectory() as root:
+        path = Path(root) / "policy.onnx"
+        path.write_bytes(onnx_policy_bytes(policy.state_dict(), constants.to_json()))
+        navigator = Navigator.from_onnx(path)
+        pos, heading, goal, people = np.zeros(2), 0.0, np.array([10.0, 0.0]), start_people
+        latencies = []
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            start = time.perf_counter_ns()
+            command = navigator.step(pos, heading, goal, people, velocities)
+            latencies.append(time.perf_counter_ns() - start)
+            heading += command.heading_rate_rad_s * constants.dt_s
+            pos = pos + command.speed_mps * constants.dt_s * np.array([np.cos(heading), np.sin(heading)])
+            people = people + velocities * constants.dt_s
+            if np.linalg.norm(goal - pos) < 0.5 or len(latencies) % 250 == 0:  # 10 s on: start the scene over
+                pos, heading, people = np.zeros(2), 0.0, start_people
+                navigator.reset()
+    ms = np.array(latencies[1:]) / 1e6  # the first call pays onnxruntime's warm-up
+    return {
+        "steps_per_s": round(len(ms) / (ms.sum() / 1e3), 1),
+        "p50_ms": round(float(np.percentile(ms, 50)), 4),
+        "p99_ms": round(float(np.percentile(ms, 99)), 4),
+        "max_ms": round(float(ms.max()), 4),
+        "people": num_people,
+        "features": navigator.num_features,
+        "backend": "onnxruntime",
     }

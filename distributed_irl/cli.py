@@ -19,6 +19,9 @@ class CommandError(RuntimeError):
     """A command cannot do what was asked; the message is printed as one line."""
 
 
+CHECKPOINT_HELP = "an iteration (20000), a folder name under checkpoints/ or a path (default: the latest)"
+
+
 def _finish(
     parser: argparse.ArgumentParser, func: Callable[[argparse.Namespace], None], json_help: str = "print JSON"
 ) -> None:
@@ -173,11 +176,11 @@ def cmd_render(args: argparse.Namespace) -> None:
     check_video_path(args.out)  # before any work
     policy = None
     if args.run is not None:
-        from distributed_irl.runtime.run_dir import load_policy
+        from distributed_irl.runtime.run_dir import checkpoint_folder, load_policy
 
         if args.config is not None:
             raise CommandError("--run renders with the run's own config.yaml; drop --config")
-        cfg, policy = load_policy(args.run, args.checkpoint)
+        cfg, policy = load_policy(args.run, checkpoint_folder(Path(args.run), args.checkpoint))
         cfg = load_config(Path(args.run) / "config.yaml", args.overrides)
     else:
         cfg = _config(args)
@@ -313,8 +316,14 @@ def cmd_bench_learner(args: argparse.Namespace) -> None:
 
 
 def cmd_bench_system(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_scaling, bench_system
+    from distributed_irl.bench import bench_jobs, bench_scaling, bench_system
 
+    if args.workers is not None and args.jobs is not None:
+        raise CommandError("--workers and --jobs are two different measurements; give one")
+    if args.jobs is not None:
+        result = bench_jobs(_config(args), args.jobs, iterations=args.iterations, warmup_steps=args.warmup_steps)
+        _print(result, args.json, _key_values)
+        return
     if args.workers is None:
         result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
         _print(result, args.json, _key_values)
@@ -327,6 +336,22 @@ def cmd_bench_system(args: argparse.Namespace) -> None:
         return "\n".join([*lines, f"replay ingest: {ceiling} transitions/s (chunks of {r['chunk_transitions']})"])
 
     _print(result, args.json, text)
+
+
+def cmd_bench_deploy(args: argparse.Namespace) -> None:
+    from distributed_irl.bench import bench_deploy
+
+    result = bench_deploy(_config(args), num_people=args.people, seconds=args.seconds)
+    _print(result, args.json, _key_values)
+
+
+# --------------------------------------------------------------------------- export
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    from distributed_irl.deploy import export_onnx
+
+    _print(export_onnx(args.run, args.out, args.checkpoint), args.json, _key_values)
 
 
 # --------------------------------------------------------------------------- train
@@ -521,7 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument(
         "--run", default=None, help="drive the agent with this run's trained policy (default: ground truth)"
     )
-    render.add_argument("--checkpoint", default=None, help="checkpoint folder of the run (default: its latest)")
+    render.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
     _finish(render, cmd_render)
 
     train = commands.add_parser("train", help="train ReplayIRL, det-MEDIRL or SAC (hand-crafted reward)")
@@ -539,7 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate", help="replace every pedestrian of the test scenes by the policy and by the ground truth"
     )
     evaluate.add_argument("--run", nargs="+", required=True, metavar="RUN_DIR", help="run directories to evaluate")
-    evaluate.add_argument("--checkpoint", default=None, help="checkpoint folder name or path (default: the latest)")
+    evaluate.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
     evaluate.add_argument(
         "--scenes", nargs="+", default=["students003", "zara"], help="test scenes (default: students003 zara)"
     )
@@ -611,7 +636,27 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N,N,...",
         help="instead: env steps/s per rollout-worker count (collection-bound) and the replay's ingest ceiling",
     )
+    bench_system.add_argument(
+        "--jobs",
+        type=_POSITIVE_INT,
+        default=None,
+        metavar="N",
+        help="instead: N serial runs side by side (separate processes), each one's speed against a lone run's",
+    )
     _finish(bench_system, cmd_bench_system)
+    bench_deploy = bench.add_parser(
+        "deploy", help="Navigator steps/s and latency (features + policy, ONNX) for one robot among people"
+    )
+    bench_deploy.add_argument("--people", type=_COUNT, default=50, help="people around the robot (default 50)")
+    bench_deploy.add_argument("--seconds", type=_SECONDS, default=3.0, help="time of the measurement")
+    _finish(bench_deploy, cmd_bench_deploy)
+
+    export = commands.add_parser("export", help="write a run's deterministic policy as ONNX, for a robot")
+    export.add_argument("--run", required=True, metavar="RUN_DIR", help="the trained run")
+    export.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
+    export.add_argument("--out", required=True, help="output file, .onnx")
+    export.add_argument("--json", action="store_true", help="print JSON")
+    export.set_defaults(func=cmd_export)
     return parser
 
 
@@ -632,7 +677,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 parser.error(f"--{name} needs at least one scene name")
     try:
         args.func(args)
-    except (CommandError, ConfigError, VspFormatError, OSError, KeyError, ValueError) as exc:
+    except (CommandError, ConfigError, VspFormatError, OSError, KeyError, ValueError, ModuleNotFoundError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"distributed-irl: error: {message}", file=sys.stderr)
         return 2

@@ -21,8 +21,8 @@ from distributed_irl.eval.metrics import seed_means
 from distributed_irl.nets.mlp import numpy_state_dict
 from distributed_irl.runtime.ray_runtime import connect
 from distributed_irl.runtime.run_dir import (
+    checkpoint_folder,
     json_safe,
-    latest_checkpoint,
     load_policy,
     load_run_config,
     write_text_atomic,
@@ -41,20 +41,6 @@ class _Run(NamedTuple):
     """Runs with the same env, feature and data config share one ground truth and one actor pool."""
 
 
-def _checkpoint_folder(run_dir: Path, checkpoint: str | None) -> Path:
-    if checkpoint is None:
-        folder = latest_checkpoint(run_dir)
-        if folder is None:
-            raise FileNotFoundError(f"{run_dir}: no checkpoint to evaluate")
-        return folder
-    folder = Path(checkpoint)
-    if not folder.is_dir():
-        folder = run_dir / "checkpoints" / checkpoint
-    if not (folder / "state.pt").exists():
-        raise FileNotFoundError(f"{folder}: not a checkpoint folder (no state.pt)")
-    return folder
-
-
 def evaluate_runs(
     run_dirs: list[Path],
     scenes: list[str],
@@ -70,7 +56,7 @@ def evaluate_runs(
         unknown = [s for s in scenes if s not in cfg.data.scenes]
         if unknown:
             raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
-        folder = _checkpoint_folder(run_dir, checkpoint)
+        folder = checkpoint_folder(run_dir, checkpoint)
         _, policy = load_policy(run_dir, folder)
         env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
         runs.append(_Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key))

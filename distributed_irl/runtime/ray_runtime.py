@@ -112,19 +112,27 @@ class _SACLearner(_Located):
             self.learner.set_reward_weights(reward_weights)
         metrics = []
         backoff = _MIN_BACKOFF_S
+        start, waited = time.perf_counter(), 0.0
         if self.request is None:
             self._ask()
         while len(metrics) < num_updates:
             if not self.ready:
+                asked = time.perf_counter()
                 granted = ray.get(self.request)
                 self._ask()  # the next request travels while these batches train
                 if not granted:  # rate-limited: the env has not paid for these updates yet
                     time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
                     backoff = min(2 * backoff, _MAX_BACKOFF_S)
+                waited += time.perf_counter() - asked
+                if not granted:
                     continue
                 backoff = _MIN_BACKOFF_S
                 self.ready.extend(granted)
             metrics.append(self.learner.update(self.ready.popleft()))
+        # The share of this call the learner spent waiting for batches: what the runtime costs the bottleneck.
+        wait_share = waited / max(time.perf_counter() - start, 1e-9)
+        for m in metrics:
+            m["sac_wait_share"] = wait_share
         return metrics, ray.put(self.learner.weights())
 
     def publish(self) -> Any:

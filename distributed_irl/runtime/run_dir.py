@@ -231,6 +231,23 @@ def load_checkpoint(folder: Path) -> tuple[dict[str, Any], Path | None]:
     return state, (replay_path if replay_path.exists() else None)
 
 
+def checkpoint_folder(run_dir: Path, checkpoint: str | None) -> Path:
+    """The checkpoint folder a command names: None for the latest, an iteration (`20000`), a folder
+    name under checkpoints/ (`iter-000020000`) or a path."""
+    if checkpoint is None:
+        folder = latest_checkpoint(run_dir)
+        if folder is None:
+            raise FileNotFoundError(f"{run_dir}: no checkpoint yet (no checkpoints/latest): train it first")
+        return folder
+    folder = Path(checkpoint)
+    if not folder.is_dir():
+        name = f"iter-{int(checkpoint):09d}" if checkpoint.isdigit() else checkpoint
+        folder = run_dir / "checkpoints" / name
+    if not (folder / "state.pt").exists():
+        raise FileNotFoundError(f"{folder}: not a checkpoint folder (no state.pt)")
+    return folder
+
+
 def load_policy(
     run_dir: str | Path, checkpoint: str | Path | None = None
 ) -> tuple[ExperimentConfig, TanhGaussianPolicy]:

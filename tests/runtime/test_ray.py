@@ -40,7 +40,11 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
     serial_names = set().union(*(m.keys() for m in read_metrics(serial_dir)))
     ray_names = set().union(*(m.keys() for m in read_metrics(ray_dir)))
     assert serial_names <= ray_names, serial_names - ray_names
-    assert {"env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s", "weight_lag"} <= ray_names
+    assert {"env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s", "weight_lag", "sac_wait_share"} <= ray_names
+    # The SAC learner's share of its calls spent waiting for batches: a fraction, and it does wait at times
+    # (the rate limit holds it to one update per env step, and a tiny net outruns the env).
+    waits = [m["sac_wait_share"] for m in read_metrics(ray_dir) if "sac_wait_share" in m]
+    assert all(0.0 <= w <= 1.0 for w in waits) and max(waits) > 0.0
     # The paper's ratios hold: one SAC update per env step after warm-up, one reward update per three.
     assert last["iteration"] == 900 and last["env_steps"] == 900
     assert abs(last["sac_updates"] / (900 - 100) - 1.0) <= 0.1

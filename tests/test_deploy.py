@@ -1,0 +1,155 @@
+"""ONNX export and `Navigator`: the exported policy equals the torch one, and a navigator fed what a robot
+perceives drives an env episode exactly as the env's own policy loop does."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from distributed_irl.cli import main
+from distributed_irl.config import ExperimentConfig, save_config
+from distributed_irl.deploy import METADATA_KEY, DeployConstants, Navigator, export_onnx, onnx_policy_bytes
+from distributed_irl.envs.crowd_nav import CrowdNavEnv
+from distributed_irl.features.risk import feature_dim
+from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.runtime.run_dir import load_policy
+from distributed_irl.runtime.serial import train_serial
+
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+SCENE = "students003"
+
+
+@pytest.fixture
+def trained_run(tiny_cfg: Any) -> Path:
+    run_dir, _ = train_serial(tiny_cfg("train.iterations=150", "train.name=deploy"), progress=False)
+    return run_dir
+
+
+def test_onnx_policy_equals_torch_on_1000_feature_vectors(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    sac = experiment_cfg.sac  # the paper's 2x256 policy over the 80 features
+    dim = feature_dim(experiment_cfg.features)
+    policy = TanhGaussianPolicy(dim, 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    with torch.no_grad():  # spread the outputs over the whole tanh range, saturated ends included
+        policy.net[-1].weight.mul_(50.0)
+    path = tmp_path / "policy.onnx"
+    path.write_bytes(onnx_policy_bytes(policy.state_dict(), DeployConstants.from_config(experiment_cfg).to_json()))
+    features = (np.random.default_rng(0).random((1000, dim)) < 0.15).astype(np.float32)
+    features[0] = 0.0
+    navigator = Navigator.from_onnx(path)
+    onnx_actions = navigator._act(features)
+    with torch.no_grad():
+        torch_actions = policy.deterministic(torch.from_numpy(features)).numpy()
+    assert onnx_actions.shape == (1000, 2)
+    assert np.abs(torch_actions).max() > 0.99 and torch_actions.std() > 0.3  # not a constant policy
+    np.testing.assert_allclose(onnx_actions, torch_actions, atol=1e-5, rtol=0)
+
+
+def test_export_metadata_holds_the_run_constants(trained_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "exported" / "policy.onnx"
+    summary = export_onnx(trained_run, out)
+    cfg, _ = load_policy(trained_run)
+    model = onnx.load(str(out))
+    props = {p.key: p.value for p in model.metadata_props}
+    meta = json.loads(props[METADATA_KEY])
+    assert meta["dt_s"] == pytest.approx(1.0 / cfg.data.fps) == pytest.approx(0.04)
+    assert meta["max_speed_mps"] == cfg.env.max_speed_mps
+    assert meta["max_heading_rate_rad_s"] == cfg.env.max_heading_rate_rad_s
+    assert meta["checkpoint"] == summary["checkpoint"] == "iter-000000150"
+    assert Navigator.from_onnx(out).constants == DeployConstants.from_config(cfg)
+    assert summary["features"] == 80 and [p.name for p in tmp_path.joinpath("exported").iterdir()] == ["policy.onnx"]
+
+
+def _perception(env: CrowdNavEnv) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
+    """What a robot would perceive in the env's current state: its pose, its goal, the others' positions and
+    velocities (the replaced pedestrian excluded)."""
+    state = env.state
+    assert state is not None
+    people, velocities, mask = env.core.pedestrians_at(state.frame, state.pedestrian)
+    return state.pos[0], float(state.heading[0]), state.goal[0], people[0][mask[0]], velocities[0][mask[0]]
+
+
+def test_navigator_drives_an_episode_exactly_as_the_env_policy_loop(trained_run: Path, tmp_path: Path) -> None:
+    cfg, policy = load_policy(trained_run)
+    export_onnx(trained_run, tmp_path / "policy.onnx")
+    by_torch, by_onnx = Navigator.from_run(trained_run), Navigator.from_onnx(tmp_path / "policy.onnx")
+    pedestrian, steps = 7, 200
+
+    def episode(drive: Any) -> tuple[np.ndarray, np.ndarray]:
+        env = CrowdNavEnv(SCENE, cfg.env, cfg.features, cfg.data)
+        obs, _ = env.reset(options={"pedestrian": pedestrian})
+        actions, path = [], []
+        for _ in range(steps):
+            action = drive(env, obs)
+            obs, _, terminated, truncated, _ = env.step(action)
+            actions.append(action)
+            path.append(env.state.pos[0].copy())  # type: ignore[union-attr]
+            if terminated or truncated:
+                break
+        return np.array(actions), np.array(path)
+
+    def env_policy(env: CrowdNavEnv, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return policy.deterministic(torch.from_numpy(obs[None]))[0].numpy()
+
+    seen = {"people": 0, "features": 0}
+
+    def navigator(env: CrowdNavEnv, obs: np.ndarray) -> np.ndarray:
+        perceived = _perception(env)
+        onnx_command = by_onnx.step(*perceived)
+        command = by_torch.step(*perceived)
+        np.testing.assert_array_equal(by_torch.last_features, obs)  # the env's very features
+        np.testing.assert_allclose(by_onnx.last_action, by_torch.last_action, atol=1e-5, rtol=0)
+        assert onnx_command.speed_mps == pytest.approx(command.speed_mps, abs=1e-4)
+        speed = command.speed_mps / cfg.env.max_speed_mps * 2.0 - 1.0  # the command is the action in units
+        assert speed == pytest.approx(by_torch.last_action[0], abs=1e-6)
+        assert command.heading_rate_rad_s / cfg.env.max_heading_rate_rad_s == pytest.approx(
+            by_torch.last_action[1], abs=1e-6
+        )
+        seen["people"] += len(perceived[3])
+        seen["features"] += int(obs.sum())
+        return by_torch.last_action
+
+    expected_actions, expected_path = episode(env_policy)
+    actions, path = episode(navigator)
+    assert len(actions) > 50 and seen["people"] > 0 and seen["features"] > 0
+    np.testing.assert_array_equal(actions, expected_actions)
+    np.testing.assert_array_equal(path, expected_path)
+
+
+def test_export_refuses_a_run_without_checkpoint(
+    experiment_cfg: ExperimentConfig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "untrained"
+    run.mkdir()
+    save_config(experiment_cfg, run / "config.yaml")
+    out = tmp_path / "policy.onnx"
+    assert main(["export", "--run", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no checkpoint yet" in err and str(run) in err and len(err.splitlines()) == 1
+    assert main(["export", "--run", str(run), "--out", str(tmp_path / "policy.txt")]) == 2
+    assert "must end in .onnx" in capsys.readouterr().err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["untrained"]
+
+
+def test_onnx_navigator_needs_neither_torch_nor_ray(trained_run: Path, tmp_path: Path) -> None:
+    export_onnx(trained_run, tmp_path / "policy.onnx")
+    script = (
+        "import sys\n"
+        "from distributed_irl.deploy import Navigator\n"
+        f"nav = Navigator.from_onnx({str(tmp_path / 'policy.onnx')!r})\n"
+        "speed, rate = nav.step((0, 0), 0.0, (5, 0), [(1, 0.2), (3, -1)], [(-1, 0), (0, 1)])\n"
+        "assert 0 <= speed <= 1.5 and abs(rate) <= 4.72, (speed, rate)\n"
+        "print(sorted(m for m in ('torch', 'ray') if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
