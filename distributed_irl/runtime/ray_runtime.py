@@ -68,6 +68,8 @@ class ChunkReceipt(NamedTuple):
     """Statistics of the episodes that ended inside the chunk."""
     policy_version: int
     """Version of the weights that chose the chunk's last actions (-1: none yet)."""
+    process: str
+    """Ray's id of the worker process that wrote it: another id means Ray restarted the actor."""
 
 
 class _Located:
@@ -87,7 +89,8 @@ class _RolloutWorker(RolloutWorker, _Located):
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
         chunk = self.collect(num_steps, random, weights)
         insert = ray.get(replay.add_chunk.remote(chunk.transitions))
-        return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]))
+        process = ray.get_runtime_context().get_worker_id()
+        return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]), process)
 
 
 class _SACLearner(_Located):
@@ -295,6 +298,8 @@ class RayTrainer:
         self.sent_versions = [-1] * len(self.workers)
         """Policy version last sent to each worker."""
         self.used_versions = [-1] * len(self.workers)
+        self.worker_processes: list[str | None] = [None] * len(self.workers)
+        """Process of each worker's last chunk (None: unknown, or its death was already counted)."""
         """Policy version each worker's last chunk was collected with."""
         self.window = MetricsWindow()
 
@@ -546,6 +551,7 @@ class RayTrainer:
                         self.event("worker_restarted", worker=index, error=type(exc).__name__, lost_transitions=lost)
                     restarting[index] += 1
                     self.sent_versions[index] = -1  # the restarted worker needs the weights again
+                    self.worker_processes[index] = None  # counted: its next process is no new death
                     time.sleep(1.0)  # give Ray the moment it needs to bring the process back
                     if kind == "rollout":
                         rebuild(f"roll-out worker {index} died during det-MEDIRL roll-outs")
@@ -560,11 +566,13 @@ class RayTrainer:
                 self.replay_open = result.insert.can_insert
                 self.window.add_episodes(result.episodes)
                 version = result.policy_version
-                if version < 0 <= self.sent_versions[index]:
-                    # Weights were sent, yet the chunk knows none: Ray restarted the worker between calls.
+                before, self.worker_processes[index] = self.worker_processes[index], result.process
+                if before is not None and result.process != before:
+                    # Ray restarted the worker between two calls: no call failed, yet its process is new.
                     self.worker_restarts += 1
-                    self.sent_versions[index] = -1
                     self.event("worker_restarted", worker=index, error="restarted between calls")
+                if version < 0 <= self.sent_versions[index]:
+                    self.sent_versions[index] = -1  # weights were sent, yet the chunk knows none: send them again
                 self.used_versions[index] = version
             elif kind == "rollout":
                 self.rollout_steps += result.num_env_steps
