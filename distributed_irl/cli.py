@@ -116,6 +116,24 @@ def cmd_data_info(args: argparse.Namespace) -> None:
     _print(stats, args.json, _scene_table)
 
 
+def cmd_data_import(args: argparse.Namespace) -> None:
+    from distributed_irl.data.importer import import_scene
+
+    cfg = _config(args)
+    stats = import_scene(
+        args.file,
+        args.name,
+        cfg.data,
+        fmt=args.format,
+        fps=args.fps,
+        columns=args.columns,
+        roi=args.roi,
+        image=args.image,
+        homography=args.homography,
+    )
+    _print([stats], args.json, _scene_table)
+
+
 def cmd_data_demos(args: argparse.Namespace) -> None:
     from distributed_irl.data.demos import demos_cache_path, load_demos
 
@@ -257,6 +275,23 @@ def _paces(text: str) -> list[float]:
     if not paces or not all(math.isfinite(p) and p > 0 for p in paces):
         raise argparse.ArgumentTypeError(f"expected positive paces like 0.9,1,1.1, got {text!r}")
     return paces
+
+
+def _column_names(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(","))
+    if len(names) != 4 or len(set(names)) != 4 or not all(names):
+        raise argparse.ArgumentTypeError(f"expected 4 distinct column names like frame,id,x,y, got {text!r}")
+    return names
+
+
+def _roi(text: str) -> tuple[float, ...]:
+    try:
+        box = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4 or not all(math.isfinite(v) for v in box) or not (box[0] < box[2] and box[1] < box[3]):
+        raise argparse.ArgumentTypeError(f"expected x_min,y_min,x_max,y_max in metres with min < max, got {text!r}")
+    return box
 
 
 def _worker_counts(text: str) -> list[int]:
@@ -521,6 +556,26 @@ def build_parser() -> argparse.ArgumentParser:
     for sub, func in ((prepare, cmd_data_prepare), (info, cmd_data_info)):
         sub.add_argument("--scenes", nargs="+", default=None, help="scenes to process (default: all configured)")
         _finish(sub, func, "print JSON instead of a table")
+    imports = data.add_parser(
+        "import", help="register a recording in metres (csv, parquet or ETH/UCY frame id x y) as a scene"
+    )
+    imports.add_argument("file", help="the recording (KEY=VALUE overrides, if any, follow it directly)")
+    imports.add_argument("--name", required=True, help="the scene's name (env.scene=NAME from then on)")
+    imports.add_argument("--format", choices=["csv", "parquet", "ethucy"], default=None, help="default: by suffix")
+    imports.add_argument("--fps", type=_SECONDS, default=25.0, help="frames per second of a frame column (default 25)")
+    imports.add_argument(
+        "--columns",
+        type=_column_names,
+        default=("frame", "id", "x", "y"),
+        metavar="FRAME,ID,X,Y",
+        help="column names (csv, parquet); a first one named time or time_s holds seconds",
+    )
+    imports.add_argument(
+        "--roi", type=_roi, default=None, metavar="X0,Y0,X1,Y1", help="metres (default: the bounding box and 0.5 m)"
+    )
+    imports.add_argument("--image", default=None, help="a 720x576 reference frame to draw under renders")
+    imports.add_argument("--homography", default=None, help="3x3 matrix taking the frame's (row, col) to metres")
+    _finish(imports, cmd_data_import, "print JSON instead of a table")
     demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
     demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
     _finish(demos, cmd_data_demos)

@@ -60,9 +60,14 @@ class SceneConfig:
     """Reference frame of the scene (720x576 PNG), relative to `data.ucy_dir`."""
     roi: tuple[float, float, float, float]
     """Region of interest in metres: (x_min, y_min, x_max, y_max) in the homography's frame."""
+    tracks: str = ""
+    """Instead of `vsp_files`: a Parquet table of observations in seconds and metres (time_s, id, x, y),
+    as `distributed-irl data import` writes it; `homography` and `image` may then be empty."""
 
     def __post_init__(self) -> None:
-        _check(len(self.vsp_files) >= 1, "vsp_files", "needs at least one file")
+        one_source = (len(self.vsp_files) >= 1) != bool(self.tracks)
+        _check(one_source, "vsp_files", "needs at least one file (or tracks, not both)")
+        _check(bool(self.tracks) or bool(self.homography), "homography", "a .vsp scene needs its homography")
         _check(len(self.roi) == 4, "roi", "needs 4 numbers (x_min, y_min, x_max, y_max)")
         _check(self.roi[0] < self.roi[2] and self.roi[1] < self.roi[3], "roi", "needs x_min < x_max and y_min < y_max")
 
@@ -86,6 +91,33 @@ def _default_scenes() -> dict[str, SceneConfig]:
     }
 
 
+IMPORTED_SCENE_FILE = "scene.yaml"
+
+
+def imported_scene(folder: Path) -> SceneConfig:
+    """The scene `data import` registered in `folder` (its scene.yaml, paths relative to the folder)."""
+    spec = folder / IMPORTED_SCENE_FILE
+    absolute = folder.resolve()
+    try:
+        entry = yaml.safe_load(spec.read_text())
+        return SceneConfig(
+            vsp_files=(),
+            homography=str(absolute / entry["homography"]) if entry.get("homography") else "",
+            image=str(absolute / entry["image"]) if entry.get("image") else "",
+            roi=tuple(float(v) for v in entry["roi"]),  # type: ignore[arg-type]
+            tracks=str(absolute / entry["tracks"]),
+        )
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{spec}: not a scene that `data import` wrote ({exc})") from None
+
+
+def imported_scenes(imported_dir: str | Path) -> dict[str, SceneConfig]:
+    """Every scene registered under `imported_dir`, by its folder's name."""
+    root = Path(imported_dir)
+    specs = sorted(root.glob(f"*/{IMPORTED_SCENE_FILE}")) if root.is_dir() else []
+    return {spec.parent.name: imported_scene(spec.parent) for spec in specs}
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Where the UCY files are, how scenes are built and where the processed cache lives."""
@@ -99,9 +131,13 @@ class DataConfig:
     cleaning: CleaningConfig = field(default_factory=CleaningConfig)
     """Pedestrian cleaning rules."""
     scenes: dict[str, SceneConfig] = field(default_factory=_default_scenes)
-    """Scenes by name."""
+    """Scenes by name; every scene `data import` registered under `imported_dir` is added."""
+    imported_dir: str = "data/imported"
+    """Where `distributed-irl data import` registers scenes: one folder per scene, with its scene.yaml."""
 
     def __post_init__(self) -> None:
+        # The configured scenes win over imported ones of the same name.
+        object.__setattr__(self, "scenes", {**imported_scenes(self.imported_dir), **self.scenes})
         _check(self.fps > 0, "data.fps", "must be > 0")
         _check(len(self.scenes) > 0, "data.scenes", "needs at least one scene")
 

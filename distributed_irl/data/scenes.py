@@ -24,6 +24,7 @@ from distributed_irl.data.tracks import (
     Track,
     clean_tracks,
     densify,
+    densify_points,
     load_homography,
     pixels_to_metres,
     speeds_mps,
@@ -113,6 +114,26 @@ def _read_tracks(
     return tracks, segments
 
 
+TRACK_COLUMNS = ("time_s", "id", "x", "y")
+"""The observation table of an imported scene (`SceneConfig.tracks`): seconds, pedestrian id, metres."""
+
+
+def _read_metric_tracks(name: str, scene_cfg: SceneConfig, fps: float) -> tuple[list[Track], dict[str, list[int]]]:
+    """An imported scene's observations, densified to every frame at `fps` (frame 0 = the first observation)."""
+    table = pq.read_table(scene_cfg.tracks, columns=list(TRACK_COLUMNS))
+    time_s, ids = table.column("time_s").to_numpy(), table.column("id").to_numpy()
+    xy = np.column_stack([table.column("x").to_numpy(), table.column("y").to_numpy()])
+    frame = (time_s - time_s.min()) * fps if len(time_s) else time_s
+    tracks = []
+    order = np.lexsort((frame, ids))
+    starts = np.flatnonzero(np.r_[True, ids[order][1:] != ids[order][:-1]]) if len(order) else np.zeros(0, int)
+    for rows in np.split(order, starts[1:]) if len(order) else []:
+        frames, points = densify_points(frame[rows], xy[rows])
+        tracks.append(Track(name, int(ids[rows[0]]), frames, points))
+    last = max((int(t.frames[-1]) for t in tracks), default=0)
+    return tracks, {name: [0, last]}
+
+
 def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
     digest = hashlib.sha256()
     digest.update(
@@ -120,7 +141,9 @@ def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
             [PIPELINE_VERSION, name, config_to_dict(scene_cfg), config_to_dict(data_cfg.cleaning), data_cfg.fps]
         ).encode()
     )
-    for rel in (*scene_cfg.vsp_files, scene_cfg.homography):
+    for rel in (*scene_cfg.vsp_files, scene_cfg.tracks, scene_cfg.homography):
+        if not rel:  # an imported scene without a homography
+            continue
         path = Path(data_cfg.ucy_dir) / rel
         try:
             digest.update(path.read_bytes())
@@ -129,9 +152,16 @@ def _scene_key(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> str:
     return digest.hexdigest()[:16]
 
 
-def _build_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.Table:
-    homography = load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography)
-    tracks, segments = _read_tracks(scene_cfg, data_cfg, homography)
+def build_scene_table(name: str, scene_cfg: SceneConfig, data_cfg: DataConfig) -> pa.Table:
+    """The processed scene as an Arrow table (what the cache holds); raises if cleaning keeps nobody."""
+    if scene_cfg.tracks:  # imported in metres; a homography, if any, only places the image
+        homography = (
+            load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography) if scene_cfg.homography else np.eye(3)
+        )
+        tracks, segments = _read_metric_tracks(name, scene_cfg, data_cfg.fps)
+    else:
+        homography = load_homography(Path(data_cfg.ucy_dir) / scene_cfg.homography)
+        tracks, segments = _read_tracks(scene_cfg, data_cfg, homography)
     kept, removed = clean_tracks(tracks, scene_cfg.roi, data_cfg.cleaning, data_cfg.fps)
     if not kept:
         why = ", ".join(f"{rule} {count}" for rule, count in removed.items() if count) or "the files hold none"
@@ -249,6 +279,7 @@ def load_scene(name: str, data_cfg: DataConfig) -> Scene:
     """Load a processed scene from the cache, building (and caching) it first if needed."""
     path = scene_cache_path(name, data_cfg)
     if not path.exists():
-        write_parquet_atomic(_build_table(name, data_cfg.scenes[name], data_cfg), path)
-    image = str(Path(data_cfg.ucy_dir) / data_cfg.scenes[name].image)
+        write_parquet_atomic(build_scene_table(name, data_cfg.scenes[name], data_cfg), path)
+    image_rel = data_cfg.scenes[name].image
+    image = str(Path(data_cfg.ucy_dir) / image_rel) if image_rel else ""  # "": a plain top-down canvas
     return _table_to_scene(name, pq.read_table(path), data_cfg.fps, image)

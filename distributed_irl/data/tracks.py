@@ -90,21 +90,34 @@ def metres_to_pixels(xy_m: np.ndarray, homography: np.ndarray) -> np.ndarray:
 
 
 def densify(spline: Spline) -> tuple[np.ndarray, np.ndarray]:
-    """Interpolate a spline's control points to every video frame.
+    """A .vsp spline's control points interpolated to every video frame (`densify_points`), in pixels."""
+    return densify_points(spline.frame, spline.xy)
+
+
+def densify_points(frame: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate one pedestrian's observations to every frame they span.
 
     Uses a monotone piecewise-cubic Hermite (PCHIP) per coordinate against the frame number: it
     is C1-smooth, passes exactly through every control point, and does not overshoot across the
     long gaps of people standing still (a natural cubic spline rings there).
 
+    Args:
+        frame: (K,) increasing frame numbers of the observations (integers for .vsp files; any
+            float for imported recordings, whose times fall between the env's frames).
+        xy: (K, 2) positions, in any unit.
+
     Returns:
-        frames: (T,) int64, every frame from the first to the last control point.
-        xy: (T, 2) float64 pixels.
+        frames: (T,) int64, every whole frame from the first observation to the last.
+        xy: (T, 2) float64.
     """
-    frames = np.arange(spline.frame[0], spline.frame[-1] + 1, dtype=np.int64)
-    if len(spline.frame) == 2:  # PCHIP needs no more than two points; this is a straight line
-        t = (frames - spline.frame[0]) / (spline.frame[1] - spline.frame[0])
-        return frames, spline.xy[0] + t[:, None] * (spline.xy[1] - spline.xy[0])
-    interpolator = PchipInterpolator(spline.frame.astype(np.float64), spline.xy, axis=0)
+    frame = np.asarray(frame, dtype=np.float64)
+    frames = np.arange(np.ceil(frame[0] - 1e-9), np.floor(frame[-1] + 1e-9) + 1, dtype=np.int64)
+    if len(frame) == 1 or len(frames) == 0:  # a single sighting, or one between two frames: its nearest frame
+        return np.array([round(frame[0])], np.int64), np.asarray(xy, np.float64)[:1]
+    if len(frame) == 2:  # PCHIP needs no more than two points; this is a straight line
+        t = (frames - frame[0]) / (frame[1] - frame[0])
+        return frames, xy[0] + t[:, None] * (xy[1] - xy[0])
+    interpolator = PchipInterpolator(frame, xy, axis=0)
     return frames, interpolator(frames.astype(np.float64))
 
 

@@ -44,7 +44,7 @@ class SceneRenderer:
     def _warp_background(self, image_path: str | Path | None) -> np.ndarray:
         width, height = self.size
         plain = np.full((height, width, 3), 235, dtype=np.uint8)
-        if image_path is None or not Path(image_path).exists():
+        if not image_path or not Path(image_path).exists():
             return plain
         image = cv2.imread(str(image_path))
         if image is None:
