@@ -228,23 +228,11 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
             rt = dataclasses.replace(
                 rt, num_cpus=max(os.cpu_count() or 1, math.ceil(count * rt.worker_cpus + rt.sac_cpus + rt.reward_cpus))
             )
-            train = dataclasses.replace(
-                cfg.train,
-                algo="replay_irl",
-                iterations=iterations,
-                warmup_steps=min(cfg.train.warmup_steps, iterations // 4),
-                sac_every=64,
-                reward_every=192,
-                log_every=max(1, iterations // 12),
-                checkpoint_every=iterations,
-                runs_dir=root,
-                name=f"workers-{count}",
-            )
-            run_dir, _ = train_ray(dataclasses.replace(cfg, runtime=rt, train=train), mode="local", progress=False)
-            lines = read_metrics(run_dir)[2:]  # past the start-up
-            first, last = lines[0], lines[-1]
-            rate = (last["env_steps"] - first["env_steps"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
-            rows.append({"workers": count, "env_steps_per_s": round(rate, 1)})
+            run = _bench_train(cfg, root, f"workers-{count}", iterations, min(cfg.train.warmup_steps, iterations // 4))
+            train = dataclasses.replace(run.train, sac_every=64, reward_every=192, log_every=max(1, iterations // 12))
+            run_dir, _ = train_ray(dataclasses.replace(run, runtime=rt, train=train), mode="local", progress=False)
+            start_up = read_metrics(run_dir)[1]["iteration"]  # rates from the third line on
+            rows.append({"workers": count, "env_steps_per_s": round(_steady_rate(run_dir, start_up, "env_steps"), 1)})
     return {
         "scaling": rows,
         "replay_ingest_transitions_per_s": round(replay_ingest_rate(cfg, num_writers=2), 1),
@@ -252,8 +240,9 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
     }
 
 
-def _steady_rate(run_dir: Any, after_iteration: int) -> float:
-    """Iterations/s between the first and the last metrics line past `after_iteration`."""
+def _steady_rate(run_dir: Any, after_iteration: int, counter: str = "iteration") -> float:
+    """`counter` (iterations, env steps) per second between the first and the last metrics line past
+    `after_iteration`."""
     from distributed_irl.runtime.run_dir import read_metrics
 
     lines = [m for m in read_metrics(run_dir) if m["iteration"] > after_iteration]
@@ -263,7 +252,12 @@ def _steady_rate(run_dir: Any, after_iteration: int) -> float:
             "give more iterations or a smaller train.log_every"
         )
     first, last = lines[0], lines[-1]
-    return (last["iteration"] - first["iteration"]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
+    return (last[counter] - first[counter]) / max(last["wall_time_s"] - first["wall_time_s"], 1e-9)
+
+
+def _past_warmup(cfg: ExperimentConfig, warmup_steps: int) -> int:
+    """The iteration after which a benchmark run's rate is read: the warm-up and one metrics window."""
+    return warmup_steps // cfg.train.num_envs + cfg.train.log_every
 
 
 def _bench_train(cfg: ExperimentConfig, root: str, name: str, iterations: int, warmup_steps: int) -> ExperimentConfig:
@@ -294,7 +288,7 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     from distributed_irl.runtime.run_dir import read_metrics
     from distributed_irl.runtime.serial import train_serial
 
-    after = warmup_steps // cfg.train.num_envs + cfg.train.log_every
+    after = _past_warmup(cfg, warmup_steps)
     before = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
     with tempfile.TemporaryDirectory() as root:
         local_cfg = _bench_train(cfg, root, "local", iterations, warmup_steps)
@@ -333,7 +327,7 @@ def bench_jobs(cfg: ExperimentConfig, jobs: int, iterations: int = 3000, warmup_
     import tempfile
     from concurrent.futures import ProcessPoolExecutor
 
-    after = warmup_steps // cfg.train.num_envs + cfg.train.log_every
+    after = _past_warmup(cfg, warmup_steps)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each, like separate commands
     with tempfile.TemporaryDirectory() as root:
 
