@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from distributed_irl.config import ExperimentConfig, SACConfig
+from distributed_irl.config import EnvConfig, ExperimentConfig, SACConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
@@ -33,16 +33,28 @@ def one_core() -> Iterator[None]:
 
 
 def bench_env(cfg: ExperimentConfig, num_envs: int = 64, seconds: float = 3.0) -> dict[str, Any]:
-    """Random-action steps per second of one env and of a vector of `num_envs`, features included."""
+    """Random-action steps per second of one env and of a vector of `num_envs`, features included, in the
+    replay crowd and in the social-force crowd."""
     with one_core():
-        return _bench_env(cfg, num_envs, seconds)
+        crowds = {
+            crowd: _bench_env(cfg, dataclasses.replace(cfg.env, crowd=crowd), num_envs, seconds)
+            for crowd in ("replay", "social_force")
+        }
+    return {
+        **crowds,
+        "social_force_vector_share": round(
+            crowds["social_force"]["vector_env_steps_per_s"] / crowds["replay"]["vector_env_steps_per_s"], 3
+        ),
+        "num_envs": num_envs,
+        "scene": cfg.env.scene,
+    }
 
 
-def _bench_env(cfg: ExperimentConfig, num_envs: int, seconds: float) -> dict[str, Any]:
-    scene = load_scene(cfg.env.scene, cfg.data)
+def _bench_env(cfg: ExperimentConfig, env_cfg: EnvConfig, num_envs: int, seconds: float) -> dict[str, float]:
+    scene = load_scene(env_cfg.scene, cfg.data)
     rng = np.random.default_rng(cfg.seed)
 
-    env = CrowdNavEnv(scene, cfg.env, cfg.features)
+    env = CrowdNavEnv(scene, env_cfg, cfg.features)
     env.reset(seed=cfg.seed)
     actions = rng.uniform(-1, 1, size=(4096, 2)).astype(np.float32)
     steps, start = 0, time.perf_counter()
@@ -55,7 +67,7 @@ def _bench_env(cfg: ExperimentConfig, num_envs: int, seconds: float) -> dict[str
         actions = np.roll(actions, 512, axis=0)
     single = steps / (time.perf_counter() - start)
 
-    vector = CrowdNavVectorEnv(num_envs, scene, cfg.env, cfg.features)
+    vector = CrowdNavVectorEnv(num_envs, scene, env_cfg, cfg.features)
     vector.reset(seed=cfg.seed)
     batch = rng.uniform(-1, 1, size=(64, num_envs, 2)).astype(np.float32)
     steps, start = 0, time.perf_counter()
@@ -64,12 +76,7 @@ def _bench_env(cfg: ExperimentConfig, num_envs: int, seconds: float) -> dict[str
             vector.step(action)
         steps += len(batch) * num_envs
     vectorised = steps / (time.perf_counter() - start)
-    return {
-        "single_env_steps_per_s": round(single, 1),
-        "vector_env_steps_per_s": round(vectorised, 1),
-        "num_envs": num_envs,
-        "scene": cfg.env.scene,
-    }
+    return {"single_env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vectorised, 1)}
 
 
 def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]:

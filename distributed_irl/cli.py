@@ -424,12 +424,16 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def _summary_text(summaries: list[dict[str, Any]]) -> str:
-    from distributed_irl.eval.metrics import METRIC_COLUMNS, OUTCOME_COLUMNS
+    from distributed_irl.eval.metrics import CROWD_COLUMNS, METRIC_COLUMNS, OUTCOME_COLUMNS
 
     lines = []
     for summary in summaries:
-        lines.append(f"{summary['run_dir']} ({summary['algo']}, seed {summary['seed']}, {summary['checkpoint']}):")
-        for columns in (METRIC_COLUMNS, OUTCOME_COLUMNS):
+        lines.append(
+            f"{summary['run_dir']} ({summary['algo']}, seed {summary['seed']}, {summary['checkpoint']}, "
+            f"{summary['crowd']} crowd):"
+        )
+        tables = (METRIC_COLUMNS, OUTCOME_COLUMNS) + ((CROWD_COLUMNS,) if summary["crowd"] != "replay" else ())
+        for columns in tables:
             header = ["scene", "method", "episodes", *(name for _, name, _ in columns)]
             rows = [
                 [scene, method, str(m["episodes"])]
@@ -456,6 +460,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         mode=args.mode,
         num_workers=args.workers,
         progress=not args.json,
+        crowd=args.crowd,
     )
     _print(json_safe(summaries), args.json, _summary_text)
 
@@ -624,6 +629,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenes", nargs="+", default=["students003", "zara"], help="test scenes (default: students003 zara)"
     )
     evaluate.add_argument("--mode", choices=["local", "cluster"], default="local", help="start a local Ray or join one")
+    evaluate.add_argument(
+        "--crowd",
+        choices=["replay", "social_force"],
+        default="replay",
+        help="the others replay their tracks (the paper's protocol, default) or step aside for the agent",
+    )
     evaluate.add_argument(
         "--workers", type=_POSITIVE_INT, default=None, help="evaluation actors (default: runtime.num_rollout_workers)"
     )

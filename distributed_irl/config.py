@@ -163,6 +163,55 @@ class RewardConfig:
     """False: the paper's literal -near_weight * d_min (larger when farther); True: -near_weight * (4 r_ped - d_min)."""
 
 
+Crowd = Literal["replay", "social_force"]
+"""How the other pedestrians move: along their recorded tracks only, or stepping aside for the agent too."""
+
+
+@dataclass(frozen=True)
+class SocialForceConfig:
+    """The reactive crowd of `env.crowd: social_force`: Helbing & Molnar's (1995) social-force model acting on
+    each recorded pedestrian's deviation from its recorded motion.
+
+    Each pedestrian keeps its recorded acceleration (its own plan) and is pulled back toward where its track
+    will be `lookahead_s` ahead, relaxing to that desired velocity in `relaxation_time_s`; the agent repels
+    it with the elliptical potential V0 exp(-b / sigma), and so does every other pedestrian by the CHANGE
+    in their mutual potential from the recorded one (the recorded paths already hold how they avoided each
+    other, so a crowd the agent leaves alone follows its recorded tracks exactly).
+    """
+
+    relaxation_time_s: float = 0.5
+    """tau: the time a pedestrian takes to relax to its desired velocity (Helbing & Molnar 1995)."""
+    lookahead_s: float = 1.0
+    """The desired velocity heads for where the recorded track will be this far ahead (ours: the pull back
+    onto the track; a pedestrian pushed 0.5 m aside wants to be back on its track in about this time)."""
+    agent_strength_m2_s2: float = 2.1
+    """V0 of the agent's potential on a pedestrian: the agent is avoided like a person (Helbing & Molnar's
+    V0_ab = 2.1 m^2/s^2). 0 turns the crowd's reaction off: it replays the data exactly."""
+    pedestrian_strength_m2_s2: float = 2.1
+    """V0 between pedestrians (Helbing & Molnar 1995); 0: a pushed pedestrian pushes nobody in turn."""
+    range_m: float = 0.3
+    """sigma of the potential (Helbing & Molnar 1995)."""
+    step_time_s: float = 0.4
+    """Delta t of the elliptical potential: a source's ellipse stretches its velocity times this ahead (0.4 s,
+    the step time of S. Kreiss's `socialforce` implementation of Helbing & Molnar)."""
+    behind_weight: float = 0.5
+    """lambda: a force's weight when its source is straight behind (1 straight ahead, (1 + cos psi) / 2 in
+    between: Helbing & Johansson's continuous form of Helbing & Molnar's field of view, whose out-of-view
+    factor is 0.5). Continuous, so that a tiny push never flips a neighbour in or out of view."""
+    cutoff_m: float = 2.0
+    """No force beyond this distance (the potential is 1.3e-3 of its peak there: a push of a few millimetres)."""
+
+    def __post_init__(self) -> None:
+        _check(self.relaxation_time_s > 0, "env.social_force.relaxation_time_s", "must be > 0")
+        _check(self.lookahead_s > 0, "env.social_force.lookahead_s", "must be > 0")
+        _check(self.agent_strength_m2_s2 >= 0, "env.social_force.agent_strength_m2_s2", "must be >= 0")
+        _check(self.pedestrian_strength_m2_s2 >= 0, "env.social_force.pedestrian_strength_m2_s2", "must be >= 0")
+        _check(self.range_m > 0, "env.social_force.range_m", "must be > 0")
+        _check(self.step_time_s >= 0, "env.social_force.step_time_s", "must be >= 0")
+        _check(0 <= self.behind_weight <= 1, "env.social_force.behind_weight", "must be in [0, 1]")
+        _check(self.cutoff_m > 0, "env.social_force.cutoff_m", "must be > 0")
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Crowd navigation environment: one pedestrian of a scene is replaced by the agent."""
@@ -185,6 +234,12 @@ class EnvConfig:
     expert demonstrations always run past collisions, so that they count them."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Hand-crafted reward of the SAC baseline."""
+    crowd: Crowd = "replay"
+    """replay: the other pedestrians follow their recorded tracks and never react (the paper's protocol).
+    social_force: they follow their recorded tracks and step aside for the agent (`social_force`). The expert
+    demonstrations are the recorded tracks either way."""
+    social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
+    """Parameters of the social-force crowd, with their sources."""
 
     def __post_init__(self) -> None:
         _check(self.max_speed_mps > 0, "env.max_speed_mps", "must be > 0")

@@ -160,7 +160,10 @@ class RolloutWorker:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.env.state = CrowdState(**{name: value.numpy().copy() for name, value in state["env_state"].items()})
+        saved = {name: value.numpy().copy() for name, value in state["env_state"].items()}
+        # A checkpoint from before the reactive crowd holds no crowd fields: its crowd was the replay.
+        fresh = self.env.core.empty_crowd(len(saved["frame"]))
+        self.env.state = CrowdState(**{**fresh, **saved})
         for rng, saved in zip(self.env.rngs, state["env_rngs"], strict=True):
             rng.bit_generator.state = saved
         self.obs = state["obs"].numpy().copy()

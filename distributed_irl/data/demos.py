@@ -9,6 +9,7 @@ Parquet next to the scene, keyed by the scene's cache key and the feature and en
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -101,6 +102,7 @@ def expert_state(core: CrowdCore, pedestrian: int, max_steps: int) -> CrowdState
         goal=np.repeat(core.goal_pos[pedestrian][None], steps, axis=0),
         end_frame=np.full(steps, core.end_frame[pedestrian]),
         num_collisions=np.zeros(steps, dtype=np.int64),
+        **core.empty_crowd(steps),
     )
 
 
@@ -132,7 +134,8 @@ def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cf
     """Expert demonstrations of a scene, built and cached on first use."""
     path = demos_cache_path(scene, data_cfg, env_cfg, features_cfg)
     if not path.exists():
-        core = CrowdCore(load_scene(scene, data_cfg), env_cfg, features_cfg)
+        # The experts walk among the recorded crowd, whichever crowd the agent trains in.
+        core = CrowdCore(load_scene(scene, data_cfg), dataclasses.replace(env_cfg, crowd="replay"), features_cfg)
         demos = compute_demos(core, env_cfg.max_steps)
         lengths = np.diff(demos.episode_offsets)
         flat = pa.array(demos.features.astype(np.uint8).reshape(-1), pa.uint8())

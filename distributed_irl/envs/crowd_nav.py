@@ -53,7 +53,8 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
     The scene's pedestrians (discs of 0.2 m diameter) are replayed from the data at 25 fps. At
     reset one pedestrian is removed for the episode and the agent takes its place: its first
     position and frame, heading along its initial direction of motion, with its last position as
-    the goal. The other pedestrians appear and disappear as in the data and do not react.
+    the goal. The other pedestrians appear and disappear as in the data and do not react, unless
+    `env_cfg.crowd` is "social_force": then they step aside for the agent (`CrowdCore.move_crowd`).
 
     ## Action Space
     `Box(-1, 1, (2,), float32)`:

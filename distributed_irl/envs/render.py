@@ -11,6 +11,7 @@ import numpy as np
 from distributed_irl.data.scenes import Scene
 from distributed_irl.data.tracks import IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, pixels_to_metres
 from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.envs.rollouts import select
 
 PIXELS_PER_METRE = 32.0
 _MARGIN_M = 0.5
@@ -71,7 +72,7 @@ class SceneRenderer:
         """An RGB frame (H, W, 3) uint8 of episode `index`: pedestrians, agent, goal and ghost."""
         frame = self.background.copy()
         radius = max(2, int(round(0.5 * core.env_cfg.pedestrian_diameter_m * PIXELS_PER_METRE)))
-        ped_pos, _, mask = core.pedestrians_at(state.frame[index : index + 1], state.pedestrian[index : index + 1])
+        ped_pos, _, mask = core.crowd_at(select(state, np.array([index])))
         for u, v in self.to_canvas(ped_pos[0][mask[0]]):
             cv2.circle(frame, (int(u), int(v)), radius, _COLOURS["pedestrian"], -1, cv2.LINE_AA)
         self.trail.append(state.pos[index].copy())

@@ -58,6 +58,9 @@ class Rollouts:
     """(E,) float64 metres: the closest the agent came to its goal."""
     trace: StepTrace
     """The outcome of every step, aligned with the rows of `episodes`."""
+    crowd_displacement: np.ndarray
+    """(E, P) float64 metres: how far the agent pushed each of the scene's pedestrians off its recorded path at
+    most (all 0 in a replay crowd), NaN for those never present during the episode (and the replaced one)."""
 
     @property
     def success(self) -> np.ndarray:
@@ -96,6 +99,7 @@ def run_episodes(
     collisions = np.zeros(num, np.int64)
     length = np.zeros(num, np.int64)
     closest = obs.goal_distance.copy()
+    displacement = np.zeros((num, core.crowd_width))
     while len(alive):
         action = np.asarray(act(features, state), dtype=np.float32)
         obs_chunks.append(features)
@@ -112,6 +116,7 @@ def run_episodes(
             collided[ended] = obs.collided[done]
             time_limit[ended] = obs.truncated[done] & (state.step[done] >= core.env_cfg.max_steps)
             collisions[ended] = state.num_collisions[done]
+            displacement[ended] = state.crowd_displacement_max[done]
             length[ended] = state.step[done]
             keep = np.flatnonzero(~done)
             alive, state, features = alive[keep], select(state, keep), obs.features[keep]
@@ -131,4 +136,13 @@ def run_episodes(
     )
     trace = StepTrace(*(np.concatenate(field)[order] for field in zip(*trace_chunks, strict=True)))
     reached = terminated & ~collided
-    return Rollouts(batch, int(length.sum()), pedestrians, reached, collisions, length, time_limit, closest, trace)
+    scene = core.scene
+    first = scene.start_frames[pedestrians]
+    shared = (scene.start_frames[None] <= (first + length)[:, None]) & (
+        (scene.start_frames + np.diff(scene.track_offsets) - 1)[None] >= first[:, None]
+    )
+    shared[np.arange(num), pedestrians] = False
+    crowd = np.where(shared, np.pad(displacement, ((0, 0), (0, scene.num_pedestrians - core.crowd_width))), np.nan)
+    return Rollouts(
+        batch, int(length.sum()), pedestrians, reached, collisions, length, time_limit, closest, trace, crowd
+    )

@@ -6,6 +6,7 @@ A plain class: `runtime/evaluation.py` runs copies of it as Ray actors and write
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -103,11 +104,27 @@ def metrics_table(columns: dict[str, np.ndarray], **constants: Any) -> pa.Table:
 
 
 def write_table(tables: list[pa.Table], path: Path) -> None:
-    write_parquet_atomic(pa.concat_tables(tables), path)
+    write_parquet_atomic(pa.concat_tables(tables, promote_options="default"), path)  # older tables lack columns
 
 
 def read_table(path: str | Path) -> pa.Table:
+    """An evaluation table; one written before the reactive crowd gets its `crowd` column (replay)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no evaluation table; run `distributed-irl evaluate --run {path.parents[1]}`")
-    return pq.read_table(path)
+    table = pq.read_table(path)
+    if "crowd" not in table.column_names:
+        table = table.append_column("crowd", pa.array(["replay"] * table.num_rows))
+    return table
+
+
+def read_evaluation(eval_dir: Path) -> tuple[pa.Table | None, dict[str, Any]]:
+    """The episodes table (None before any evaluation) and the summaries by crowd of a run's `eval/` folder."""
+    if not (eval_dir / "episodes.parquet").exists():
+        return None, {}
+    table = read_table(eval_dir / "episodes.parquet")
+    path = eval_dir / "summary.json"
+    summaries = json.loads(path.read_text()) if path.exists() else {}
+    if "scenes" in summaries:  # written before the reactive crowd: one replay summary
+        summaries = {"replay": summaries}
+    return table, summaries

@@ -28,6 +28,9 @@ SCALAR_METRICS = (
     "path_length_m",
     "min_distance_m",
     "closest_goal_distance_m",
+    "crowd_displacement_mean_m",
+    "crowd_displacement_max_m",
+    "crowd_pushed",
     *(f"outcome_{outcome}" for outcome in OUTCOMES),
 )
 """The per-episode numbers that `aggregate` summarises (time to goal over the episodes that reached it;
@@ -51,6 +54,14 @@ OUTCOME_COLUMNS = (
     ("closest_goal_distance_m", "closest to goal (m)", "{:.2f}"),
 )
 """(metric, label, format) of the failure breakdown: how the episodes ended, and how close they got."""
+CROWD_COLUMNS = (
+    ("crowd_displacement_mean_m", "crowd displacement, mean (m)", "{:.3f}"),
+    ("crowd_displacement_max_m", "crowd displacement, max (m)", "{:.2f}"),
+    ("crowd_pushed", "people pushed > 0.1 m", "{:.2f}"),
+)
+"""(metric, label, format) of how far the agent pushed a reacting crowd off its recorded paths (0 in replay)."""
+PUSHED_M = 0.1
+"""A pedestrian moved farther than this off its recorded path counts as pushed."""
 
 
 def drift_steps(dt: float) -> int:
@@ -69,7 +80,10 @@ def episode_metrics(rollouts: Rollouts, start_pos: np.ndarray, dt: float) -> dic
     drift_m ((E, H) metres at steps 1..H of the first 10 s, NaN after the episode ended),
     drift_mean_m (mean of drift_m over the steps that exist), outcome (one of `OUTCOMES`),
     closest_goal_distance_m (the closest the agent came to its goal), time_to_goal_s (NaN if the goal was
-    not reached), path_length_m, min_distance_m (NaN if nobody was ever present), episode_steps.
+    not reached), path_length_m, min_distance_m (NaN if nobody was ever present), episode_steps, and how far
+    the agent pushed the other pedestrians off their recorded paths (all 0 in a replay crowd):
+    crowd_displacement_mean_m (the mean over the pedestrians present during the episode of each one's largest
+    displacement), crowd_displacement_max_m (the largest) and crowd_pushed (how many moved over `PUSHED_M`).
     """
     trace = rollouts.trace
     length = rollouts.length
@@ -111,6 +125,19 @@ def episode_metrics(rollouts: Rollouts, start_pos: np.ndarray, dt: float) -> dic
         "path_length_m": path_length,
         "min_distance_m": np.where(np.isfinite(nearest), nearest, np.nan),
         "episode_steps": length.astype(np.int64),
+        **crowd_displacement(rollouts.crowd_displacement),
+    }
+
+
+def crowd_displacement(displacement: np.ndarray) -> dict[str, np.ndarray]:
+    """The crowd columns of `episode_metrics` from (E, P) displacements, NaN where a pedestrian was absent."""
+    present = ~np.isnan(displacement)
+    moved = np.where(present, displacement, 0.0)
+    count = present.sum(axis=1)
+    return {
+        "crowd_displacement_mean_m": np.where(count > 0, moved.sum(axis=1) / np.maximum(count, 1), 0.0),
+        "crowd_displacement_max_m": moved.max(axis=1, initial=0.0),
+        "crowd_pushed": (moved > PUSHED_M).sum(axis=1).astype(np.int64),
     }
 
 

@@ -23,6 +23,7 @@ from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.render import SceneRenderer, write_video
 from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table
 from distributed_irl.eval.metrics import (
+    CROWD_COLUMNS,
     METRIC_COLUMNS,
     OUTCOME_COLUMNS,
     SCALAR_METRICS,
@@ -45,6 +46,10 @@ COLOURS = {"replay_irl": "#1f77b4", "det_medirl": "#ff7f0e", "sac_handcrafted": 
 IRL_METHODS = ("replay_irl", "det_medirl")
 RMSE_WINDOW = 100
 """The feature RMSE curve is a moving average over this many logged points."""
+CROWD_METRIC_COLUMNS = tuple(
+    c for c in METRIC_COLUMNS if c[0] in ("success", "intimate_intrusions", "min_distance_m", "num_collisions")
+)
+"""The columns of the replay-and-reactive table besides the crowd's own."""
 VIDEO_EPISODES = 2
 VIDEO_MAX_STEPS = 250
 """Each video episode shows at most its first 10 s."""
@@ -64,9 +69,9 @@ class _Run:
         return self.cfg.train.algo
 
 
-def _rows(run: _Run, method: str, scene: str) -> Any:
+def _rows(run: _Run, method: str, scene: str, crowd: str = "replay") -> Any:
     table = run.table
-    return table[(table["method"] == method) & (table["scene"] == scene)]
+    return table[(table["method"] == method) & (table["scene"] == scene) & (table["crowd"] == crowd)]
 
 
 def _columns(frame: Any) -> dict[str, np.ndarray]:
@@ -81,17 +86,20 @@ def _drift_curve(frame: Any) -> np.ndarray:
     return np.where(running > 0, np.nansum(drift, axis=0) / np.maximum(running, 1), np.nan)
 
 
-def summarise(runs: list[_Run]) -> dict[str, Any]:
-    """Per scene and method: aggregated metrics, the mean drift curve with its band, and seed counts."""
-    scenes = list(dict.fromkeys(s for run in runs for s in run.table["scene"].unique()))
+def summarise(runs: list[_Run], crowd: str = "replay") -> dict[str, Any]:
+    """Per scene and method: aggregated metrics, the mean drift curve with its band, and seed counts, of the
+    episodes evaluated in `crowd`."""
+    scenes = list(
+        dict.fromkeys(s for run in runs for s in run.table.loc[run.table["crowd"] == crowd, "scene"].unique())
+    )
     out: dict[str, Any] = {}
     for scene in scenes:
         per_method: dict[str, Any] = {}
         for method in METHODS:
-            if method == GROUND_TRUTH:
-                frames = [_rows(runs[0], method, scene)]
+            if method == GROUND_TRUTH:  # the same in every run: the first run evaluated in this crowd
+                frames = [f for f in (_rows(run, method, scene, crowd) for run in runs) if len(f)][:1]
             else:
-                frames = [_rows(run, method, scene) for run in runs if run.algo == method]
+                frames = [_rows(run, method, scene, crowd) for run in runs if run.algo == method]
             frames = [f for f in frames if len(f)]
             if not frames:
                 continue
@@ -155,6 +163,22 @@ def plot_success(summary: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_title("Goal-reaching success (mean over seeds, 95% CI)")
     ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def plot_crowds(replay: dict[str, Any], reactive: dict[str, Any], path: Path) -> None:
+    """Success among the replayed and among the reacting crowd, and how far the agent pushed the latter."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    _bar_groups(axes[0], {s: replay[s] for s in reactive if s in replay}, "success", "success rate")
+    _bar_groups(axes[1], reactive, "success", "success rate")
+    _bar_groups(axes[2], reactive, "crowd_displacement_max_m", "largest displacement of a pedestrian (m)")
+    axes[0].set_title("Success, replayed crowd")
+    axes[1].set_title("Success, social-force crowd")
+    axes[2].set_title("How far the agent pushed someone off its path")
+    for ax in axes[:2]:
+        ax.set_ylim(0, 1.05)
+    axes[2].legend(fontsize=8)
+    fig.suptitle("Replay and reactive crowd (mean over seeds, 95% CI)", fontsize=10)
     save_figure(fig, path)
 
 
@@ -270,7 +294,7 @@ def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
     panels = []
     for method in [GROUND_TRUTH, *methods]:
         run = runs[0] if method == GROUND_TRUTH else first[method]
-        core = CrowdCore(scene_data, dataclasses.replace(run.cfg.env, scene=scene), run.cfg.features)
+        core = CrowdCore(scene_data, dataclasses.replace(run.cfg.env, scene=scene, crowd="replay"), run.cfg.features)
         panels.append((core, episode_actor(core, None if method == GROUND_TRUTH else load_policy(run.dir)[1])))
     renderer = SceneRenderer(scene_data)
     frames = []
@@ -385,6 +409,29 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
                 cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in columns]
                 lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
             lines.append("")
+    if report.get("reactive_crowd"):
+        lines += [
+            "## Replay and reactive crowd side by side",
+            "",
+            "The same policies among the recorded crowd (replay, the paper's protocol) and among a crowd that "
+            "follows its recorded tracks and steps aside for the agent (`evaluate --crowd social_force`). "
+            "Crowd displacement: how far the agent pushed the other pedestrians off their recorded paths "
+            "(per episode, the mean over the pedestrians present of each one's largest displacement, and the "
+            "largest), and how many it pushed more than 0.1 m.",
+            "",
+        ]
+        crowd_columns = (*CROWD_METRIC_COLUMNS, *CROWD_COLUMNS)
+        for scene, methods in report["reactive_crowd"].items():
+            lines += [f"### {scene}", ""]
+            lines.append("| method | crowd | " + " | ".join(name for _, name, _ in crowd_columns) + " |")
+            lines.append("|---" * (len(crowd_columns) + 2) + "|")
+            for method, info in methods.items():
+                for crowd, stats in (("replay", report["summary"].get(scene, {}).get(method)), ("social force", info)):
+                    if stats is None:
+                        continue
+                    cells = [_cell(stats["metrics"][key], fmt) for key, _, fmt in crowd_columns]
+                    lines.append(f"| {LABELS[method]} | {crowd} | " + " | ".join(cells) + " |")
+            lines.append("")
     lines += ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
     for claim in report["claims"]:
         values = ", ".join(f"{v:.3g}" for v in claim["values"].values())
@@ -437,6 +484,10 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
     plot_drift(summary, dt, out_dir / "drift.png")
     finals = plot_feature_rmse(runs, out_dir / "feature_rmse.png")
     plot_interactions(runs, out_dir / "interactions.png")
+    reactive = summarise(runs, "social_force")
+    if reactive:
+        figures["crowds.png"] = "Replay and reactive crowd"
+        plot_crowds(summary, reactive, out_dir / "crowds.png")
     methods: dict[str, Any] = {}
     for method in METHODS[:-1]:
         group = [r for r in runs if r.algo == method]
@@ -456,6 +507,7 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
         "commits": sorted({r.commit for r in runs}),
         "methods": methods,
         "summary": summary,
+        "reactive_crowd": reactive,
         "claims": _claims(summary),
         "feature_rmse": finals,
         "figures": list(figures),

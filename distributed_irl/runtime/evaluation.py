@@ -1,22 +1,34 @@
 """`evaluate_runs`: every pedestrian of the test scenes, for each run and for the ground truth, on Ray actors.
 
-Each run gets `<run>/eval/episodes.parquet` (one row per method, scene and pedestrian: the run's
-policy and the ground truth it is compared with) and `<run>/eval/summary.json` (per-scene means).
-The ground truth is computed once per distinct env config and shared by the runs that use it.
+Each run gets `<run>/eval/episodes.parquet` (one row per crowd, method, scene and pedestrian: the run's
+policy and the ground truth it is compared with) and `<run>/eval/summary.json` (per-scene means, per crowd).
+Evaluating in one crowd replaces that crowd's rows and keeps the other's, so a run can be evaluated in the
+replay crowd and in the social-force crowd and reported side by side. The ground truth is computed once per
+distinct env config and shared by the runs that use it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 import ray
 from tqdm import tqdm
 
-from distributed_irl.config import ExperimentConfig, config_to_dict
-from distributed_irl.eval.evaluate import GROUND_TRUTH, Evaluator, PolicySpec, metrics_table, write_table
+from distributed_irl.config import Crowd, ExperimentConfig, config_to_dict
+from distributed_irl.eval.evaluate import (
+    GROUND_TRUTH,
+    Evaluator,
+    PolicySpec,
+    metrics_table,
+    read_evaluation,
+    write_table,
+)
 from distributed_irl.eval.metrics import seed_means
 from distributed_irl.nets.mlp import numpy_state_dict
 from distributed_irl.runtime.ray_runtime import connect
@@ -48,11 +60,14 @@ def evaluate_runs(
     mode: str = "local",
     num_workers: int | None = None,
     progress: bool = True,
+    crowd: Crowd = "replay",
 ) -> list[dict[str, Any]]:
-    """Evaluate each run's policy and the ground truth; returns one summary per run (also in summary.json)."""
+    """Evaluate each run's policy and the ground truth among `crowd` (replay or social_force, whichever crowd
+    the run trained in); returns one summary per run (also in summary.json, beside other crowds' summaries)."""
     runs = []
     for run_dir in run_dirs:
         cfg = load_run_config(run_dir)  # first: a folder that is not a run is named as such
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, crowd=crowd))
         unknown = [s for s in scenes if s not in cfg.data.scenes]
         if unknown:
             raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
@@ -122,6 +137,7 @@ def evaluate_runs(
             "algo": run.cfg.train.algo,
             "seed": run.cfg.seed,
             "checkpoint": run.checkpoint.name,
+            "crowd": crowd,
             "scenes": {},
         }
         for scene in scenes:
@@ -135,6 +151,7 @@ def evaluate_runs(
                         seed=run.cfg.seed if who is not None else -1,
                         checkpoint=run.checkpoint.name,
                         scene=scene,
+                        crowd=crowd,
                     )
                 )
                 summary["scenes"].setdefault(scene, {})[method] = {
@@ -143,7 +160,11 @@ def evaluate_runs(
                 }
         out = run.dir / "eval"
         out.mkdir(exist_ok=True)
+        table, summaries_by_crowd = read_evaluation(out)
+        if table is not None:  # keep the other crowds' rows
+            tables.insert(0, table.filter(pc.not_equal(table["crowd"], pa.scalar(crowd))))
         write_table(tables, out / "episodes.parquet")
-        write_text_atomic(out / "summary.json", json.dumps(json_safe(summary), indent=2) + "\n")
+        summaries_by_crowd[crowd] = summary
+        write_text_atomic(out / "summary.json", json.dumps(json_safe(summaries_by_crowd), indent=2) + "\n")
         summaries.append(summary)
     return summaries

@@ -63,7 +63,18 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
             ground_truth = gt
         np.testing.assert_array_equal(gt["intimate_intrusions"], ground_truth["intimate_intrusions"])
         assert gt["drift_mean_m"].median() < 0.05
-        assert json.loads((run_dir / "eval" / "summary.json").read_text())["scenes"][SCENE]
+        assert json.loads((run_dir / "eval" / "summary.json").read_text())["replay"]["scenes"][SCENE]
+
+    # The first run among the reacting crowd too: its replay rows stay, the two crowds side by side.
+    (reactive,) = evaluate_runs(trained_runs[:1], [SCENE], num_workers=2, progress=False, crowd="social_force")
+    assert reactive["crowd"] == "social_force"
+    table = pq.read_table(trained_runs[0] / "eval" / "episodes.parquet").to_pandas()
+    assert table.groupby("crowd").size().to_dict() == {"replay": 2 * num, "social_force": 2 * num}
+    replayed = table[table["crowd"] == "replay"]
+    assert (replayed["crowd_displacement_max_m"] == 0).all()
+    gt = table[(table["crowd"] == "social_force") & (table["method"] == GROUND_TRUTH)]
+    assert gt["crowd_displacement_max_m"].median() < 0.01  # the human's own path pushes nobody
+    assert set(json.loads((trained_runs[0] / "eval" / "summary.json").read_text())) == {"replay", "social_force"}
 
     out = tmp_path / "report"
     report = write_report(trained_runs, out, command="pytest")
@@ -75,6 +86,8 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
     assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", GROUND_TRUTH}
     assert "| students003 | success:" in markdown
     assert "How the episodes ended" in markdown
+    assert report["reactive_crowd"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 1
+    assert "| ReplayIRL | social force |" in markdown and "| ReplayIRL | replay |" in markdown
 
     # The two ReplayIRL seeds are one variant of the ablation table, the SAC run another.
     ablation = write_ablation(trained_runs, tmp_path / "ablation", SCENE)

@@ -16,6 +16,7 @@ from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
 from distributed_irl.eval.metrics import (
     aggregate,
+    crowd_displacement,
     curve_band,
     episode_metrics,
     moving_average,
@@ -139,6 +140,20 @@ def test_policy_drift_grows_with_the_gap_to_the_true_path() -> None:
     np.testing.assert_allclose(m["drift_m"][0, :100], 0.04 * np.arange(1, 101), atol=1e-9)
     assert m["path_length_m"][0] == 0.0
     assert not m["reached_goal"][0] and np.isnan(m["time_to_goal_s"][0])
+
+
+def test_crowd_displacement_summarises_the_pedestrians_present() -> None:
+    # Episode 0: one absent pedestrian (NaN), three present, one of them pushed past 0.1 m; episode 1: nobody.
+    moved = np.array([[np.nan, 0.0, 0.3, 0.05], [np.nan, np.nan, np.nan, np.nan]])
+    out = crowd_displacement(moved)
+    np.testing.assert_allclose(out["crowd_displacement_mean_m"], [0.35 / 3, 0.0])
+    np.testing.assert_allclose(out["crowd_displacement_max_m"], [0.3, 0.0])
+    np.testing.assert_array_equal(out["crowd_pushed"], [1, 0])
+
+
+def test_a_replayed_crowd_is_never_displaced() -> None:
+    metrics = ground_truth_metrics(make_scene([(0, walker()), (0, walker()[::-1] + [0.0, 0.3])]))
+    assert metrics["crowd_displacement_max_m"][0] == 0 and metrics["crowd_pushed"][0] == 0
 
 
 def test_t_interval_of_identical_seeds_has_zero_width() -> None:

@@ -63,10 +63,13 @@ def test_preset_schedule_steps_eight_envs_per_sac_update(tiny_cfg: Any) -> None:
     assert last["reward_updates"] == pytest.approx((2400 - 100) / 24, abs=1)
 
 
-def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path) -> None:
-    straight_dir, straight = train_serial(tiny_cfg(*SCHEDULE, "train.name=straight"), progress=False)
+@pytest.mark.parametrize("crowd", ["replay", "social_force"])
+def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path, crowd: str) -> None:
+    straight_dir, straight = train_serial(
+        tiny_cfg(*SCHEDULE, "train.name=straight", f"env.crowd={crowd}"), progress=False
+    )
 
-    cfg = tiny_cfg(*SCHEDULE, "train.name=killed")
+    cfg = tiny_cfg(*SCHEDULE, "train.name=killed", f"env.crowd={crowd}")
     from distributed_irl.runtime.run_dir import create_run_dir
 
     run_dir = create_run_dir(cfg)
