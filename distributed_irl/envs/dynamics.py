@@ -109,7 +109,8 @@ def step_state(
             and heading rate (-1 -> -max, 1 -> +max rad/s).
         crowd: the crowd fields one step on (`CrowdCore.move_crowd`); None keeps them (replay).
     """
-    crowd = crowd or {name: getattr(state, name) for name in CROWD_FIELDS}
+    if crowd is None:
+        crowd = {name: getattr(state, name) for name in CROWD_FIELDS}
     action = np.clip(action, -1.0, 1.0)
     distance = (action[:, 0] + 1.0) * (0.5 * cfg.max_speed_mps * dt)
     heading = state.heading + action[:, 1] * (cfg.max_heading_rate_rad_s * dt)
@@ -141,7 +142,7 @@ def _initial_heading(positions: np.ndarray) -> float:
 
 
 def _excess(force: np.ndarray, baseline: np.ndarray, floor: float = 0.0) -> np.ndarray:
-    """(K, 2) `force` shortened by the strength of `baseline`, to no less than `floor` times its direction."""
+    """(K, 2) `force` with its strength less `baseline`'s, down to `floor` (below 0 the force turns around)."""
     strength = np.hypot(force[:, 0], force[:, 1])
     excess = np.maximum(strength - np.hypot(baseline[:, 0], baseline[:, 1]), floor)
     return force * (excess / np.maximum(strength, 1e-12))[:, None]
@@ -274,9 +275,8 @@ class CrowdCore:
 
         A pedestrian's acceleration is its recorded one plus (v0 - v) / tau plus the repulsions, with
         v0 = v_recorded - offset / lookahead (toward its track `lookahead_s` ahead). Forces are evaluated only
-        where they can be non-zero: the agent's within the cutoff of the agent or of the replaced pedestrian,
-        the change of a mutual one in the pairs where someone is off its track (in every other pair it is
-        exactly zero); that keeps the cost near replay's.
+        where they can be non-zero: the agent's within its cutoff, the change of a mutual one in the pairs within
+        the cutoff where someone is off its track (in every other pair it is exactly zero).
         """
         sf = self.env_cfg.social_force
         scene = self.scene
