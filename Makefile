@@ -27,6 +27,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check distributed_irl tests
 	$(BIN)/ruff format --check distributed_irl tests
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 test: lint
 	$(BIN)/python -m pytest -m "not gpu"

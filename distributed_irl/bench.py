@@ -153,7 +153,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
 
     from distributed_irl.algos.reward_model import RewardModel
     from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
-    from distributed_irl.data.demos import load_demos
+    from distributed_irl.envs.demos import load_demos
     from distributed_irl.types import TransitionBatch
 
     torch.set_num_threads(1)
@@ -225,8 +225,8 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
     import math
     import tempfile
 
-    from distributed_irl.runtime.ray_runtime import replay_ingest_rate, train_ray
-    from distributed_irl.runtime.run_dir import read_metrics
+    from distributed_irl.runs import read_metrics
+    from distributed_irl.runtime.driver import replay_ingest_rate, train_ray
 
     rows = []
     with tempfile.TemporaryDirectory() as root:
@@ -250,7 +250,7 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
 def _steady_rate(run_dir: Any, after_iteration: int, counter: str = "iteration") -> float:
     """`counter` (iterations, env steps) per second between the first and the last metrics line past
     `after_iteration`."""
-    from distributed_irl.runtime.run_dir import read_metrics
+    from distributed_irl.runs import read_metrics
 
     lines = [m for m in read_metrics(run_dir) if m["iteration"] > after_iteration]
     if len(lines) < 2:
@@ -291,8 +291,8 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     """
     import tempfile
 
-    from distributed_irl.runtime.ray_runtime import train_ray
-    from distributed_irl.runtime.run_dir import read_metrics
+    from distributed_irl.runs import read_metrics
+    from distributed_irl.runtime.driver import train_ray
     from distributed_irl.runtime.serial import train_serial
 
     after = _past_warmup(cfg, warmup_steps)

@@ -135,7 +135,7 @@ def cmd_data_import(args: argparse.Namespace) -> None:
 
 
 def cmd_data_demos(args: argparse.Namespace) -> None:
-    from distributed_irl.data.demos import demos_cache_path, load_demos
+    from distributed_irl.envs.demos import demos_cache_path, load_demos
 
     cfg = _config(args)
     rows = []
@@ -194,7 +194,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     check_video_path(args.out)  # before any work
     policy = None
     if args.run is not None:
-        from distributed_irl.runtime.run_dir import checkpoint_folder, load_policy
+        from distributed_irl.runs import checkpoint_folder, load_policy
 
         if args.config is not None:
             raise CommandError("--run renders with the run's own config.yaml; drop --config")
@@ -405,7 +405,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 
         run_dir, last = train_serial(cfg, resume=resume, progress=not args.json)  # type: ignore[arg-type]
     else:
-        from distributed_irl.runtime.ray_runtime import train_ray
+        from distributed_irl.runtime.driver import train_ray
 
         run_dir, last = train_ray(cfg, mode=args.mode, resume=resume, progress=not args.json)  # type: ignore[arg-type]
     result = {"run_dir": str(run_dir), **last}
@@ -450,8 +450,8 @@ def _summary_text(summaries: list[dict[str, Any]]) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
+    from distributed_irl.runs import json_safe
     from distributed_irl.runtime.evaluation import evaluate_runs
-    from distributed_irl.runtime.run_dir import json_safe
 
     summaries = evaluate_runs(
         [Path(run) for run in args.run],
@@ -486,7 +486,7 @@ def _report_text(report: dict[str, Any]) -> str:
 
 def cmd_report(args: argparse.Namespace) -> None:
     from distributed_irl.eval.report import write_report
-    from distributed_irl.runtime.run_dir import json_safe
+    from distributed_irl.runs import json_safe
 
     out = Path(args.out)
     report = write_report([Path(run) for run in args.runs], out, command=args.command, video=not args.no_video)
@@ -509,7 +509,7 @@ def _ablation_text(summary: dict[str, Any]) -> str:
 
 def cmd_ablation(args: argparse.Namespace) -> None:
     from distributed_irl.eval.ablation import write_ablation
-    from distributed_irl.runtime.run_dir import json_safe
+    from distributed_irl.runs import json_safe
 
     out = Path(args.out)
     summary = write_ablation([Path(run) for run in args.runs], out, args.scene)

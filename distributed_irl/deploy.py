@@ -133,7 +133,7 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str | None = N
 
     The file appears whole or not at all. Returns what was written (path, checkpoint, sizes).
     """
-    from distributed_irl.runtime.run_dir import checkpoint_folder, load_policy
+    from distributed_irl.runs import checkpoint_folder, load_policy
 
     out = Path(out)
     if out.suffix != ".onnx":
@@ -218,7 +218,7 @@ class Navigator:
         """From a run directory's checkpoint (default: the latest), with torch."""
         import torch
 
-        from distributed_irl.runtime.run_dir import checkpoint_folder, load_policy
+        from distributed_irl.runs import checkpoint_folder, load_policy
 
         cfg, policy = load_policy(run_dir, checkpoint_folder(Path(run_dir), checkpoint))
 

@@ -19,7 +19,7 @@ from distributed_irl.deploy import METADATA_KEY, DeployConstants, Navigator, exp
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.nets.policy import TanhGaussianPolicy
-from distributed_irl.runtime.run_dir import load_policy
+from distributed_irl.runs import load_policy
 from distributed_irl.runtime.serial import train_serial
 
 onnx = pytest.importorskip("onnx")

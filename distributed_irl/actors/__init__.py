@@ -1,4 +1,4 @@
 """Stateful shells around the pure cores; plain classes that know nothing of Ray.
 
-`runtime/serial.py` calls them in one process; `runtime/ray_runtime.py` wraps each in a Ray actor.
+`runtime/serial.py` calls them in one process; `runtime/ray_actors.py` wraps each in a Ray actor.
 """

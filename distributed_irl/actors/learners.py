@@ -11,7 +11,7 @@ from distributed_irl.algos.replay_irl import relabel_rewards
 from distributed_irl.algos.reward_model import RewardModel
 from distributed_irl.algos.sac import SAC
 from distributed_irl.config import IRLConfig, SACConfig
-from distributed_irl.data.demos import ExpertDemos
+from distributed_irl.envs.demos import ExpertDemos
 from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet

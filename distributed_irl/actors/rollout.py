@@ -14,9 +14,8 @@ from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 from distributed_irl.envs.dynamics import CrowdState
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
-from distributed_irl.eval.evaluate import episode_actor
 from distributed_irl.nets.mlp import load_numpy_state_dict
-from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
 from distributed_irl.types import Chunk, EpisodeStats, TransitionBatch, Weights
 
 ACTION_DIM = 2

@@ -1,1 +1,1 @@
-"""UCY data pipeline: .vsp parsing, densification, homography, cleaning, cached scenes, demos."""
+"""UCY data pipeline: .vsp parsing, densification, homography, cleaning, cached scenes, imported recordings."""

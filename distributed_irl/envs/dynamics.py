@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from distributed_irl.algos.handcrafted import handcrafted_reward
 from distributed_irl.config import EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
+from distributed_irl.envs.reward import handcrafted_reward
 from distributed_irl.envs.social_force import anisotropy, elliptical_repulsion
 from distributed_irl.features.risk import feature_dim, risk_features
 

@@ -22,7 +22,7 @@ from distributed_irl.eval.evaluate import GROUND_TRUTH
 from distributed_irl.eval.metrics import METRIC_COLUMNS, OUTCOME_COLUMNS, aggregate, seed_means
 from distributed_irl.eval.report import _cell, _columns, _rows, _Run
 from distributed_irl.plotting import plt, save_figure
-from distributed_irl.runtime.run_dir import json_safe, write_text_atomic
+from distributed_irl.runs import json_safe, write_text_atomic
 
 TRAINING_COLUMNS = (
     ("discriminator_expert", "D on expert", "{:.2f}"),

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,12 +17,12 @@ import torch
 
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
 from distributed_irl.data.scenes import load_scene, write_parquet_atomic
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
 from distributed_irl.eval.metrics import episode_metrics
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.nets.mlp import load_numpy_state_dict
-from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
 
 GROUND_TRUTH = "ground_truth"
 """The method name of the human reference rows (the replaced pedestrian's own path)."""
@@ -35,18 +34,6 @@ class PolicySpec:
 
     sac: SACConfig
     arrays: dict[str, np.ndarray]
-
-
-def episode_actor(core: CrowdCore, policy: TanhGaussianPolicy | None) -> Callable[[np.ndarray, CrowdState], np.ndarray]:
-    """What acts in an evaluated episode: the policy's mean action, or (None) the ground-truth tracker."""
-    if policy is None:
-        return lambda obs, state: core.ground_truth_action(state)
-
-    def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
-        with torch.no_grad():
-            return policy.deterministic(torch.as_tensor(obs)).numpy()
-
-    return act
 
 
 class Evaluator:

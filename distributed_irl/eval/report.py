@@ -21,7 +21,7 @@ import numpy as np
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.render import SceneRenderer, write_video
-from distributed_irl.eval.evaluate import GROUND_TRUTH, episode_actor, read_table
+from distributed_irl.eval.evaluate import GROUND_TRUTH, read_table
 from distributed_irl.eval.metrics import (
     CROWD_COLUMNS,
     METRIC_COLUMNS,
@@ -32,8 +32,9 @@ from distributed_irl.eval.metrics import (
     moving_average,
     seed_means,
 )
+from distributed_irl.nets.policy import episode_actor
 from distributed_irl.plotting import plt, save_figure
-from distributed_irl.runtime.run_dir import json_safe, load_policy, load_run_config, read_metrics, write_text_atomic
+from distributed_irl.runs import json_safe, load_policy, load_run_config, read_metrics, write_text_atomic
 
 METHODS = ("replay_irl", "det_medirl", "sac_handcrafted", GROUND_TRUTH)
 LABELS = {

@@ -12,12 +12,14 @@ tanh(u) rounds to +-1. No action scale is applied: the env maps [-1, 1] to physi
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from distributed_irl.envs.dynamics import CrowdCore, CrowdState
 from distributed_irl.nets.mlp import make_mlp
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -114,3 +116,15 @@ class TanhGaussianPolicy(nn.Module):
         """
         mean, _ = self(obs)
         return torch.tanh(mean)
+
+
+def episode_actor(core: CrowdCore, policy: TanhGaussianPolicy | None) -> Callable[[np.ndarray, CrowdState], np.ndarray]:
+    """What acts in an evaluated episode: the policy's mean action, or (None) the ground-truth tracker."""
+    if policy is None:
+        return lambda obs, state: core.ground_truth_action(state)
+
+    def act(obs: np.ndarray, state: CrowdState) -> np.ndarray:
+        with torch.no_grad():
+            return policy.deterministic(torch.as_tensor(obs)).numpy()
+
+    return act

@@ -31,14 +31,14 @@ from distributed_irl.eval.evaluate import (
 )
 from distributed_irl.eval.metrics import seed_means
 from distributed_irl.nets.mlp import numpy_state_dict
-from distributed_irl.runtime.ray_runtime import connect
-from distributed_irl.runtime.run_dir import (
+from distributed_irl.runs import (
     checkpoint_folder,
     json_safe,
     load_policy,
     load_run_config,
     write_text_atomic,
 )
+from distributed_irl.runtime.placement import connect
 
 CHUNK_EPISODES = 64
 """Pedestrians per evaluation task: big enough to batch the env, small enough to balance the actors."""

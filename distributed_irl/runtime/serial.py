@@ -23,11 +23,10 @@ from distributed_irl.actors.learners import RewardLearner, SACLearner
 from distributed_irl.actors.replay import ReplayBuffer
 from distributed_irl.actors.rollout import ACTION_DIM, RolloutWorker
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.data.demos import load_demos
 from distributed_irl.data.scenes import load_scene
+from distributed_irl.envs.demos import load_demos
 from distributed_irl.features.risk import feature_dim
-from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_rate_limits
-from distributed_irl.runtime.run_dir import (
+from distributed_irl.runs import (
     MetricsLogger,
     create_run_dir,
     load_checkpoint,
@@ -36,6 +35,7 @@ from distributed_irl.runtime.run_dir import (
     run_dir_path,
     save_checkpoint,
 )
+from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_rate_limits
 from distributed_irl.types import Weights
 
 RATE_NAMES = ("iterations_per_s", "env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s")

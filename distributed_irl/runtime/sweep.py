@@ -30,8 +30,9 @@ from distributed_irl.config import ExperimentConfig, save_config
 from distributed_irl.data.scenes import write_parquet_atomic
 from distributed_irl.eval.evaluate import Evaluator, PolicySpec
 from distributed_irl.eval.metrics import seed_means
-from distributed_irl.runtime.ray_runtime import actor_bundles, connect, train_ray
-from distributed_irl.runtime.run_dir import latest_checkpoint, load_run_config, write_text_atomic
+from distributed_irl.runs import latest_checkpoint, load_run_config, write_text_atomic
+from distributed_irl.runtime.driver import train_ray
+from distributed_irl.runtime.placement import actor_bundles, connect
 from distributed_irl.runtime.serial import train_serial
 from distributed_irl.sweep_config import VALIDATION_METRICS, SweepConfig
 from distributed_irl.types import Weights

@@ -9,7 +9,6 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import distributed_irl  # noqa: F401  (registers the env)
-from distributed_irl.algos.handcrafted import handcrafted_reward
 from distributed_irl.cli import main
 from distributed_irl.config import EnvConfig, ExperimentConfig, RewardConfig
 from distributed_irl.data.scenes import Scene, load_scene
@@ -17,6 +16,7 @@ from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 from distributed_irl.envs.dynamics import CrowdCore, step_state
 from distributed_irl.envs.render import write_video
+from distributed_irl.envs.reward import handcrafted_reward
 
 
 @pytest.fixture(scope="module")

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SocialForceConfig
-from distributed_irl.data.demos import compute_demos, load_demos
 from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
+from distributed_irl.envs.demos import compute_demos, load_demos
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes, select
 from distributed_irl.envs.social_force import anisotropy, elliptical_repulsion
-from distributed_irl.eval.evaluate import episode_actor
 from distributed_irl.eval.metrics import crowd_displacement
+from distributed_irl.nets.policy import episode_actor
 
 SCENE = "students003"
 

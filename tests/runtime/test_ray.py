@@ -15,9 +15,10 @@ from typing import Any
 import pytest
 
 from distributed_irl.config import load_config
+from distributed_irl.runs import latest_checkpoint, read_metrics
+from distributed_irl.runtime.driver import RayTrainer, train_ray
 from distributed_irl.runtime.faults import process_session
-from distributed_irl.runtime.ray_runtime import RayTrainer, actor_bundles, train_ray
-from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
+from distributed_irl.runtime.placement import actor_bundles
 from distributed_irl.runtime.serial import prepare_inputs, train_serial
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -57,7 +58,7 @@ def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_l
     import ray
 
     from distributed_irl.actors.replay import ReplayBuffer
-    from distributed_irl.runtime.ray_runtime import ChunkReceipt, _RolloutWorker
+    from distributed_irl.runtime.ray_actors import ChunkReceipt, _RolloutWorker
     from distributed_irl.runtime.serial import replay_kwargs, run_seeds, worker_kwargs
 
     cfg = tiny_cfg("train.iterations=50", "train.warmup_steps=10")
@@ -225,7 +226,7 @@ def test_local_mode_listens_on_loopback_only(tmp_path: Path) -> None:
         "from distributed_irl.runtime.local_ray import listen_on_loopback_only\n"
         "assert listen_on_loopback_only()  # what the CLI does for --mode local, before Ray is imported\n"
         "from distributed_irl.config import load_config\n"
-        "from distributed_irl.runtime.ray_runtime import connect\n"
+        "from distributed_irl.runtime.placement import connect\n"
         "import ray\n"
         "connect(load_config(None, ['runtime.num_cpus=1']), 'local')\n"
         "ray.get(ray.remote(lambda: 1).remote())  # a worker process too\n"

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.runtime.run_dir import latest_checkpoint, read_metrics
+from distributed_irl.runs import latest_checkpoint, read_metrics
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]

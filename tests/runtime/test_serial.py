@@ -10,7 +10,7 @@ import torch
 from distributed_irl.cli import main
 from distributed_irl.config import load_config
 from distributed_irl.replay import load_replay
-from distributed_irl.runtime.run_dir import MetricsLogger, latest_checkpoint, load_checkpoint, load_policy, read_metrics
+from distributed_irl.runs import MetricsLogger, latest_checkpoint, load_checkpoint, load_policy, read_metrics
 from distributed_irl.runtime.serial import SerialTrainer, train_serial
 
 REPO = Path(__file__).resolve().parents[2]
@@ -70,7 +70,7 @@ def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path
     )
 
     cfg = tiny_cfg(*SCHEDULE, "train.name=killed", f"env.crowd={crowd}")
-    from distributed_irl.runtime.run_dir import create_run_dir
+    from distributed_irl.runs import create_run_dir
 
     run_dir = create_run_dir(cfg)
     trainer = SerialTrainer(cfg, run_dir, progress=False)

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from distributed_irl.runtime.run_dir import read_metrics
+from distributed_irl.runs import read_metrics
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
@@ -26,8 +26,8 @@ from pathlib import Path
 import ray
 from ray.cluster_utils import Cluster
 from distributed_irl.config import load_config
-from distributed_irl.runtime.ray_runtime import train_ray
-from distributed_irl.runtime.run_dir import read_metrics
+from distributed_irl.runtime.driver import train_ray
+from distributed_irl.runs import read_metrics
 
 cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 4, "include_dashboard": False})
 second = cluster.add_node(num_cpus=1)

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.data.demos import load_demos
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
+from distributed_irl.envs.demos import load_demos
 from distributed_irl.features.risk import feature_dim
 
 

@@ -1,4 +1,4 @@
-"""The actor-learner runtime on Ray: the same shells as serial mode, each in its own process.
+"""The actor-learner runtime on Ray, its driver loop: the same shells as serial mode, each in its own process.
 
 Rollout workers (`RolloutWorker`) collect chunks of transitions with their policy copy and write
 each chunk into the `ReplayBuffer` actor themselves; the driver only schedules them and reads a
@@ -20,240 +20,38 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import ray
-import torch
 from ray.exceptions import ActorUnavailableError, RayActorError, RayTaskError
-from ray.util.placement_group import get_current_placement_group
-from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy, PlacementGroupSchedulingStrategy
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
-from distributed_irl.actors.replay import InsertReceipt, ReplayBuffer
-from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.actors.replay import ReplayBuffer
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
-from distributed_irl.runtime.run_dir import (
+from distributed_irl.runs import (
     MetricsLogger,
     latest_checkpoint,
     load_checkpoint,
     save_checkpoint,
 )
+from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
+from distributed_irl.runtime.placement import _bundle_placements, connect
+from distributed_irl.runtime.ray_actors import _RewardLearner, _RolloutWorker, _SACLearner
 from distributed_irl.runtime.serial import (
-    make_reward_learner,
-    make_sac_learner,
     replay_kwargs,
     run_seeds,
     start_run,
     worker_kwargs,
 )
-from distributed_irl.types import EpisodeStats, TransitionBatch, Weights
+from distributed_irl.types import TransitionBatch, Weights
 
 _WAIT_S = 0.05
 _MAX_REBUILDS = 3
 _MAX_RESTART_S = 300
-_MIN_BACKOFF_S = 0.002
-_MAX_BACKOFF_S = 0.05
-
-
-class ChunkReceipt(NamedTuple):
-    """What the driver hears of a chunk a worker wrote into the replay: no transitions."""
-
-    insert: InsertReceipt
-    episodes: list[EpisodeStats]
-    """Statistics of the episodes that ended inside the chunk."""
-    policy_version: int
-    """Version of the weights that chose the chunk's last actions (-1: none yet)."""
-    process: str
-    """Ray's id of the worker process that wrote it: another id means Ray restarted the actor."""
-
-
-class _Located:
-    """Lets the driver ask an actor which node it runs on (`RayTrainer.placement`)."""
-
-    def node_id(self) -> str:
-        return str(ray.get_runtime_context().get_node_id())
-
-
-class _RolloutWorker(RolloutWorker, _Located):
-    """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).
-
-    The replay's handle comes with every call, so a worker that Ray restarts, or that outlives a
-    rebuilt replay, always writes to the current one.
-    """
-
-    def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
-        chunk = self.collect(num_steps, random, weights)
-        insert = ray.get(replay.add_chunk.remote(chunk.transitions))
-        process = ray.get_runtime_context().get_worker_id()
-        return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]), process)
-
-
-class _SACLearner(_Located):
-    """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
-
-    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
-        torch.set_num_threads(cfg.train.torch_threads)
-        self.learner = make_sac_learner(cfg, run_seeds(cfg))
-        self.replay = replay
-        self.batch_size = cfg.sac.batch_size
-        self.prefetch = cfg.runtime.prefetch
-        self.request: Any = None
-        """The one request in flight: up to `prefetch` batches, as many as the rate limit grants."""
-        self.ready: deque[Any] = deque()
-
-    def _ask(self) -> None:
-        self.request = self.replay.sample_many.remote(self.batch_size, self.prefetch, "sac")
-
-    def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
-        """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
-        if reward_weights is not None:
-            self.learner.set_reward_weights(reward_weights)
-        metrics = []
-        backoff = _MIN_BACKOFF_S
-        start, waited = time.perf_counter(), 0.0
-        if self.request is None:
-            self._ask()
-        while len(metrics) < num_updates:
-            if not self.ready:
-                asked = time.perf_counter()
-                granted = ray.get(self.request)
-                self._ask()  # the next request travels while these batches train
-                if not granted:  # rate-limited: the env has not paid for these updates yet
-                    time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
-                    backoff = min(2 * backoff, _MAX_BACKOFF_S)
-                waited += time.perf_counter() - asked
-                if not granted:
-                    continue
-                backoff = _MIN_BACKOFF_S
-                self.ready.extend(granted)
-            metrics.append(self.learner.update(self.ready.popleft()))
-        # The share of this call the learner spent waiting for batches: what the runtime costs the bottleneck.
-        wait_share = waited / max(time.perf_counter() - start, 1e-9)
-        for m in metrics:
-            m["sac_wait_share"] = wait_share
-        return metrics, ray.put(self.learner.weights())
-
-    def publish(self) -> Any:
-        return ray.put(self.learner.weights())
-
-    def settle(self) -> None:
-        """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
-        restored run owes the rate limiter nothing."""
-        granted = len(self.ready) + (len(ray.get(self.request)) if self.request is not None else 0)
-        self.ready.clear()
-        self.request = None
-        ray.get(self.replay.refund.remote("sac", granted))
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.learner.state_dict()
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.learner.load_state_dict(state)
-
-
-class _RewardLearner(_Located):
-    """The reward learner actor: ReplayIRL pulls replay episodes; det-MEDIRL gets fresh roll-outs."""
-
-    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
-        torch.set_num_threads(cfg.train.torch_threads)
-        learner = make_reward_learner(cfg, run_seeds(cfg))
-        assert learner is not None
-        self.learner = learner
-        self.replay = replay
-        self.num_episodes = cfg.irl.num_agent_episodes
-
-    def train(self, num_updates: int, policy_weights: Weights) -> tuple[list[dict[str, float]], Any]:
-        self.learner.set_policy_weights(policy_weights)
-        metrics = []
-        backoff = _MIN_BACKOFF_S
-        while len(metrics) < num_updates:
-            episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
-            if episodes is None:
-                time.sleep(backoff)
-                backoff = min(2 * backoff, _MAX_BACKOFF_S)
-                continue
-            backoff = _MIN_BACKOFF_S
-            metrics.append(self.learner.update(episodes))
-        return metrics, ray.put(self.learner.weights())
-
-    def train_det_medirl(self, rollouts: Any) -> tuple[list[dict[str, float]], Any]:
-        metrics = self.learner.update_det_medirl(rollouts.episodes)
-        metrics["rollout_success_rate"] = float(rollouts.success.mean())
-        return [metrics], ray.put(self.learner.weights())
-
-    def publish(self) -> Any:
-        return ray.put(self.learner.weights())
-
-    def set_policy_weights(self, weights: Weights) -> None:
-        self.learner.set_policy_weights(weights)
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.learner.state_dict()
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.learner.load_state_dict(state)
-
-
-def connect(cfg: ExperimentConfig, mode: str) -> bool:
-    """Start (local) or join (cluster) Ray; returns True if this call started it. Reuses an initialised Ray."""
-    if ray.is_initialized():
-        return False
-    threads = str(cfg.train.torch_threads)
-    # Tune trials keep the working directory, so the configs' relative data paths resolve.
-    env = {"env_vars": {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "RAY_CHDIR_TO_TRIAL_DIR": "0"}}
-    if mode == "local":
-        # A fresh instance on this machine only: no dashboard, the node advertised on loopback (and, when
-        # LOOPBACK_ONLY_ENV was set before Ray was imported, every server bound to it).
-        ray.init(
-            address="local",
-            num_cpus=cfg.runtime.num_cpus,
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            runtime_env=env,
-            log_to_driver=True,
-        )
-    else:
-        ray.init(address=cfg.runtime.address, runtime_env=env, log_to_driver=True)
-    return True
-
-
-def actor_bundles(cfg: ExperimentConfig) -> list[dict[str, float]]:
-    """The CPUs of each actor that holds a share, in placement-group bundle order: workers, SAC, reward."""
-    rt = cfg.runtime
-    bundles = [{"CPU": rt.worker_cpus} for _ in range(rt.num_rollout_workers)]
-    bundles.append({"CPU": rt.sac_cpus})
-    if cfg.train.algo != "sac_handcrafted":
-        bundles.append({"CPU": rt.reward_cpus})
-    return bundles
-
-
-def _bundle_placements(cfg: ExperimentConfig) -> list[dict[str, Any]]:
-    """Scheduling options that pin each actor to its own bundle when the driver runs in a placement group.
-
-    Left to Ray, an actor may land in any bundle with room, and a 0.25-CPU worker in the SAC
-    learner's 0.5-CPU bundle leaves the learner pending for ever: the bundles are assigned here.
-    The driver's own bundles (a Tune trial's first one) come before the actors'.
-    """
-    bundles = actor_bundles(cfg)
-    group = get_current_placement_group()
-    if group is None:  # spread the workers over the nodes; the learners go where there is room
-        workers = cfg.runtime.num_rollout_workers
-        return [{"scheduling_strategy": "SPREAD"} if i < workers else {} for i in range(len(bundles))]
-    specs = [{"CPU": float(spec.get("CPU", 0.0))} for spec in group.bundle_specs]
-    offset = len(specs) - len(bundles)
-    if offset < 0 or specs[offset:] != bundles:
-        raise ValueError(
-            f"runtime: the placement group's bundles {specs} do not end with this config's actor bundles {bundles}"
-        )
-    return [
-        {"scheduling_strategy": PlacementGroupSchedulingStrategy(group, placement_group_bundle_index=offset + i)}
-        for i in range(len(bundles))
-    ]
 
 
 class RayTrainer:

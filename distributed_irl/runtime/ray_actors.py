@@ -1,0 +1,167 @@
+"""The Ray actors of the runtime: the shells of `distributed_irl/actors/` as Ray processes.
+
+`_RolloutWorker` writes its chunks into the replay actor itself and answers with a `ChunkReceipt`;
+`_SACLearner` and `_RewardLearner` pull their batches from the replay with requests kept in flight.
+The driver (`runtime/driver.py`) creates and schedules them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any, NamedTuple
+
+import ray
+import torch
+
+from distributed_irl.actors.replay import InsertReceipt
+from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.config import ExperimentConfig
+from distributed_irl.runtime.serial import (
+    make_reward_learner,
+    make_sac_learner,
+    run_seeds,
+)
+from distributed_irl.types import EpisodeStats, Weights
+
+_MIN_BACKOFF_S = 0.002
+_MAX_BACKOFF_S = 0.05
+
+
+class ChunkReceipt(NamedTuple):
+    """What the driver hears of a chunk a worker wrote into the replay: no transitions."""
+
+    insert: InsertReceipt
+    episodes: list[EpisodeStats]
+    """Statistics of the episodes that ended inside the chunk."""
+    policy_version: int
+    """Version of the weights that chose the chunk's last actions (-1: none yet)."""
+    process: str
+    """Ray's id of the worker process that wrote it: another id means Ray restarted the actor."""
+
+
+class _Located:
+    """Lets the driver ask an actor which node it runs on (`RayTrainer.placement`)."""
+
+    def node_id(self) -> str:
+        return str(ray.get_runtime_context().get_node_id())
+
+
+class _RolloutWorker(RolloutWorker, _Located):
+    """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).
+
+    The replay's handle comes with every call, so a worker that Ray restarts, or that outlives a
+    rebuilt replay, always writes to the current one.
+    """
+
+    def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
+        chunk = self.collect(num_steps, random, weights)
+        insert = ray.get(replay.add_chunk.remote(chunk.transitions))
+        process = ray.get_runtime_context().get_worker_id()
+        return ChunkReceipt(insert, chunk.episodes, int(chunk.transitions.policy_version[-1]), process)
+
+
+class _SACLearner(_Located):
+    """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
+
+    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+        torch.set_num_threads(cfg.train.torch_threads)
+        self.learner = make_sac_learner(cfg, run_seeds(cfg))
+        self.replay = replay
+        self.batch_size = cfg.sac.batch_size
+        self.prefetch = cfg.runtime.prefetch
+        self.request: Any = None
+        """The one request in flight: up to `prefetch` batches, as many as the rate limit grants."""
+        self.ready: deque[Any] = deque()
+
+    def _ask(self) -> None:
+        self.request = self.replay.sample_many.remote(self.batch_size, self.prefetch, "sac")
+
+    def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
+        """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
+        if reward_weights is not None:
+            self.learner.set_reward_weights(reward_weights)
+        metrics = []
+        backoff = _MIN_BACKOFF_S
+        start, waited = time.perf_counter(), 0.0
+        if self.request is None:
+            self._ask()
+        while len(metrics) < num_updates:
+            if not self.ready:
+                asked = time.perf_counter()
+                granted = ray.get(self.request)
+                self._ask()  # the next request travels while these batches train
+                if not granted:  # rate-limited: the env has not paid for these updates yet
+                    time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
+                    backoff = min(2 * backoff, _MAX_BACKOFF_S)
+                waited += time.perf_counter() - asked
+                if not granted:
+                    continue
+                backoff = _MIN_BACKOFF_S
+                self.ready.extend(granted)
+            metrics.append(self.learner.update(self.ready.popleft()))
+        # The share of this call the learner spent waiting for batches: what the runtime costs the bottleneck.
+        wait_share = waited / max(time.perf_counter() - start, 1e-9)
+        for m in metrics:
+            m["sac_wait_share"] = wait_share
+        return metrics, ray.put(self.learner.weights())
+
+    def publish(self) -> Any:
+        return ray.put(self.learner.weights())
+
+    def settle(self) -> None:
+        """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
+        restored run owes the rate limiter nothing."""
+        granted = len(self.ready) + (len(ray.get(self.request)) if self.request is not None else 0)
+        self.ready.clear()
+        self.request = None
+        ray.get(self.replay.refund.remote("sac", granted))
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.learner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state)
+
+
+class _RewardLearner(_Located):
+    """The reward learner actor: ReplayIRL pulls replay episodes; det-MEDIRL gets fresh roll-outs."""
+
+    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+        torch.set_num_threads(cfg.train.torch_threads)
+        learner = make_reward_learner(cfg, run_seeds(cfg))
+        assert learner is not None
+        self.learner = learner
+        self.replay = replay
+        self.num_episodes = cfg.irl.num_agent_episodes
+
+    def train(self, num_updates: int, policy_weights: Weights) -> tuple[list[dict[str, float]], Any]:
+        self.learner.set_policy_weights(policy_weights)
+        metrics = []
+        backoff = _MIN_BACKOFF_S
+        while len(metrics) < num_updates:
+            episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
+            if episodes is None:
+                time.sleep(backoff)
+                backoff = min(2 * backoff, _MAX_BACKOFF_S)
+                continue
+            backoff = _MIN_BACKOFF_S
+            metrics.append(self.learner.update(episodes))
+        return metrics, ray.put(self.learner.weights())
+
+    def train_det_medirl(self, rollouts: Any) -> tuple[list[dict[str, float]], Any]:
+        metrics = self.learner.update_det_medirl(rollouts.episodes)
+        metrics["rollout_success_rate"] = float(rollouts.success.mean())
+        return [metrics], ray.put(self.learner.weights())
+
+    def publish(self) -> Any:
+        return ray.put(self.learner.weights())
+
+    def set_policy_weights(self, weights: Weights) -> None:
+        self.learner.set_policy_weights(weights)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.learner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state)
