@@ -7,11 +7,12 @@ import dataclasses
 import json
 import math
 import sys
+import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from distributed_irl.config import ConfigError, ExperimentConfig, load_config
+from distributed_irl.config import ConfigError, Crowd, ExperimentConfig, load_config
 from distributed_irl.data.vsp import VspFormatError
 
 
@@ -631,7 +632,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--mode", choices=["local", "cluster"], default="local", help="start a local Ray or join one")
     evaluate.add_argument(
         "--crowd",
-        choices=["replay", "social_force"],
+        choices=typing.get_args(Crowd),
         default="replay",
         help="the others replay their tracks (the paper's protocol, default) or step aside for the agent",
     )

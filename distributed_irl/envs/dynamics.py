@@ -299,18 +299,24 @@ class CrowdCore:
         # The agent pushes a pedestrian only by as much as its push exceeds the replaced pedestrian's recorded one
         # (while its track lasts): each tolerates the pressure it took in the recording, so an agent that walks
         # the replaced pedestrian's path moves nobody, and one that keeps away leaves the recorded crowd as it was.
-        agent, agent_vel = state.pos[at], ((state.pos - state.prev_pos) / self.dt)[at]
+        # Per episode: the agent, and the replaced pedestrian where its recorded track has it.
+        agent_vel = (state.pos - state.prev_pos) / self.dt
         track = scene.track_offsets[state.pedestrian] + state.frame - scene.start_frames[state.pedestrian]
-        walking_then = (track < scene.track_offsets[state.pedestrian + 1])[at]
-        track = np.minimum(track, scene.track_offsets[state.pedestrian + 1] - 1)[at]
-        human, human_vel = scene.positions[track], scene.velocities[track]
+        walking_then = track < scene.track_offsets[state.pedestrian + 1]
+        track = np.minimum(track, scene.track_offsets[state.pedestrian + 1] - 1)
         # Beyond the cutoff the agent's push is zero, and so is its excess over anything.
+        agent = state.pos[at]
         near = np.flatnonzero((pos[:, 0] - agent[:, 0]) ** 2 + (pos[:, 1] - agent[:, 1]) ** 2 <= sf.cutoff_m**2)
-        push = repulsion(pos[near], agent[near], agent_vel[near], recorded_vel[near], sf.agent_strength_m2_s2)
+        episode = at[near]
+        push = repulsion(pos[near], agent[near], agent_vel[episode], recorded_vel[near], sf.agent_strength_m2_s2)
         recorded_push = repulsion(
-            recorded_pos[near], human[near], human_vel[near], recorded_vel[near], sf.agent_strength_m2_s2
+            recorded_pos[near],
+            scene.positions[track[episode]],
+            scene.velocities[track[episode]],
+            recorded_vel[near],
+            sf.agent_strength_m2_s2,
         )
-        acceleration[near] += _excess(push, recorded_push * walking_then[near, None])
+        acceleration[near] += _excess(push, recorded_push * walking_then[episode, None])
 
         off_track = offset[:, 0] ** 2 + offset[:, 1] ** 2 > _OFF_TRACK_M**2
         if sf.pedestrian_strength_m2_s2 > 0 and off_track.any():
