@@ -29,8 +29,9 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
+# Two xdist workers; the Ray tests in two groups, each in order on one worker (tests/conftest.py).
 test: lint
-	$(BIN)/python -m pytest -m "not gpu"
+	$(BIN)/python -m pytest -m "not gpu" -n 2 --dist loadgroup --durations=20
 
 clean:
 	rm -rf $(VENV) data/cache runs reports reproduce .pytest_cache

@@ -462,6 +462,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         num_workers=args.workers,
         progress=not args.json,
         crowd=args.crowd,
+        skip_evaluated=args.skip_evaluated,
     )
     _print(json_safe(summaries), args.json, _summary_text)
 
@@ -638,6 +639,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument(
         "--workers", type=_POSITIVE_INT, default=None, help="evaluation actors (default: runtime.num_rollout_workers)"
+    )
+    evaluate.add_argument(
+        "--skip-evaluated",
+        action="store_true",
+        help="keep the evaluation of a run already evaluated at this checkpoint on these scenes in this crowd",
     )
     evaluate.add_argument("--json", action="store_true", help="print the summaries as JSON (no progress bar)")
     evaluate.set_defaults(func=cmd_evaluate)

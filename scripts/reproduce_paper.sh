@@ -10,7 +10,7 @@
 # iterations, about an hour per seed on 2 cores); full: the paper's budgets for all three methods
 # (configs/*.yaml as they are; days on a laptop).
 # Runs go to DIR/runs/<algo>-s<seed>, logs to DIR/logs, the report to DIR/report. Running the
-# command again continues: finished runs are resumed to their (met) budget, which costs seconds.
+# command again continues: a finished run is not trained again, nor an evaluated one evaluated again.
 set -euo pipefail
 
 scale=""
@@ -117,6 +117,7 @@ if ! tr '\n' '\0' < "$jobfile" | xargs -0 -P "$jobs" -I{} bash -c 'train_one "$1
 fi
 echo "trained ${#runs[@]} runs in $((SECONDS - started)) s"
 
-"$cli" evaluate --run "${runs[@]}" --scenes students003 zara --workers "$jobs" > "$out/logs/evaluate.txt"
+# --skip-evaluated: a run evaluated at its final checkpoint by an earlier call keeps that evaluation.
+"$cli" evaluate --run "${runs[@]}" --scenes students003 zara --workers "$jobs" --skip-evaluated > "$out/logs/evaluate.txt"
 echo "evaluated ${#runs[@]} runs on students003 and zara"
 "$cli" report --runs "${runs[@]}" --out "$out/report" --command "$0 --scale $scale --seeds $seeds"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +16,19 @@ REPO = Path(__file__).resolve().parents[1]
 
 # One intra-op thread: with two, OpenMP spin-waits turn a busy second core into 50x slowdowns.
 torch.set_num_threads(1)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> Generator[None, None, None]:
+    """The Ray tests in two xdist groups (`make test` runs `-n 2 --dist loadgroup`), each run in order on one
+    worker: those on the session's Ray instance (`ray_local`), and those whose Ray lives in processes they
+    start. So at most two Ray instances run at once, and no test's Ray outlives it. A wrapper: the groups are
+    marked before xdist reads them."""
+    for item in items:
+        if item.get_closest_marker("ray"):
+            in_session = "ray_local" in getattr(item, "fixturenames", ())
+            item.add_marker(pytest.mark.xdist_group("ray-session" if in_session else "ray-processes"))
+    return (yield)
 
 
 @pytest.fixture
@@ -37,12 +50,14 @@ def experiment_cfg(data_cfg: DataConfig) -> ExperimentConfig:
 
 @pytest.fixture
 def ray_local() -> object:
-    """A real local Ray instance with 2 CPUs, started once and shared by the session's Ray tests."""
+    """A real local Ray instance with 2 CPUs, started once and shared by the session's Ray tests (in-process
+    `train`, `evaluate` and `sweep` calls reuse it), with the runtime env the CLI's own instance has."""
     import ray
 
     if not ray.is_initialized():
-        one_thread = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+        one_thread = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "RAY_CHDIR_TO_TRIAL_DIR": "0"}}
         ray.init(
+            address="local",
             num_cpus=2,
             include_dashboard=False,
             _node_ip_address="127.0.0.1",
@@ -89,3 +104,9 @@ class TinyConfig:
 @pytest.fixture
 def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path) -> Callable[..., ExperimentConfig]:
     return TinyConfig(experiment_cfg, tmp_path)
+
+
+@pytest.fixture(scope="module")
+def module_tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path_factory: pytest.TempPathFactory) -> TinyConfig:
+    """`tiny_cfg` for module-scoped fixtures: a run trained once and read by several tests."""
+    return TinyConfig(experiment_cfg, tmp_path_factory.mktemp("module"))

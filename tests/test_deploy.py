@@ -28,9 +28,10 @@ pytest.importorskip("onnxruntime")
 SCENE = "students003"
 
 
-@pytest.fixture
-def trained_run(tiny_cfg: Any) -> Path:
-    run_dir, _ = train_serial(tiny_cfg("train.iterations=150", "train.name=deploy"), progress=False)
+@pytest.fixture(scope="module")
+def trained_run(module_tiny_cfg: Any) -> Path:
+    """One short training, shared by the tests: they only read it."""
+    run_dir, _ = train_serial(module_tiny_cfg("train.iterations=150", "train.name=deploy"), progress=False)
     return run_dir
 
 

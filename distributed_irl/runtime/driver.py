@@ -42,6 +42,7 @@ from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
 from distributed_irl.runtime.placement import _bundle_placements, connect
 from distributed_irl.runtime.ray_actors import _RewardLearner, _RolloutWorker, _SACLearner
 from distributed_irl.runtime.serial import (
+    finished_line,
     replay_kwargs,
     run_seeds,
     start_run,
@@ -513,6 +514,9 @@ def train_ray(
     `on_log`, if given, gets every metrics line with the latest published policy weights.
     """
     cfg, run_dir, restored = start_run(cfg, resume)  # before Ray starts: bad input fails with nothing written
+    finished = finished_line(cfg, run_dir, restored)
+    if finished is not None:
+        return run_dir, finished
     started = connect(cfg, mode)
     try:
         trainer = RayTrainer(cfg, run_dir, progress=progress)

@@ -61,9 +61,31 @@ def evaluate_runs(
     num_workers: int | None = None,
     progress: bool = True,
     crowd: Crowd = "replay",
+    skip_evaluated: bool = False,
 ) -> list[dict[str, Any]]:
     """Evaluate each run's policy and the ground truth among `crowd` (replay or social_force, whichever crowd
-    the run trained in); returns one summary per run (also in summary.json, beside other crowds' summaries)."""
+    the run trained in); returns one summary per run (also in summary.json, beside other crowds' summaries).
+
+    With `skip_evaluated`, a run already evaluated at the same checkpoint on every one of `scenes` among
+    `crowd` keeps its evaluation, and its stored summary is returned (a reproduction run again continues).
+    """
+    if skip_evaluated:
+        stored = {run_dir: _current_summary(run_dir, scenes, checkpoint, crowd) for run_dir in run_dirs}
+        todo = [run_dir for run_dir in run_dirs if stored[run_dir] is None]
+        fresh = dict(zip(todo, _evaluate(todo, scenes, checkpoint, mode, num_workers, progress, crowd) if todo else []))
+        return [stored[run_dir] or fresh[run_dir] for run_dir in run_dirs]
+    return _evaluate(run_dirs, scenes, checkpoint, mode, num_workers, progress, crowd)
+
+
+def _evaluate(
+    run_dirs: list[Path],
+    scenes: list[str],
+    checkpoint: str | None,
+    mode: str,
+    num_workers: int | None,
+    progress: bool,
+    crowd: Crowd,
+) -> list[dict[str, Any]]:
     runs = []
     for run_dir in run_dirs:
         cfg = load_run_config(run_dir)  # first: a folder that is not a run is named as such
@@ -168,3 +190,16 @@ def evaluate_runs(
         write_text_atomic(out / "summary.json", json.dumps(json_safe(summaries_by_crowd), indent=2) + "\n")
         summaries.append(summary)
     return summaries
+
+
+def _current_summary(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: Crowd) -> dict[str, Any] | None:
+    """The stored summary of `run_dir` among `crowd` if it was made at the checkpoint asked for and covers
+    every scene; None otherwise (not evaluated, evaluated on fewer scenes or at another checkpoint)."""
+    path = run_dir / "eval" / "summary.json"
+    if not (path.exists() and (run_dir / "eval" / "episodes.parquet").exists()):
+        return None
+    summary = json.loads(path.read_text()).get(crowd)
+    if summary is None or not set(scenes) <= set(summary["scenes"]):
+        return None
+    folder = checkpoint_folder(run_dir, checkpoint)
+    return summary if summary["checkpoint"] == folder.name else None

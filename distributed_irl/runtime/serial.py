@@ -31,6 +31,7 @@ from distributed_irl.runs import (
     create_run_dir,
     load_checkpoint,
     load_run_config,
+    read_metrics,
     resume_checkpoint,
     run_dir_path,
     save_checkpoint,
@@ -288,6 +289,14 @@ def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentCon
     return cfg, (Path(resume) if resume is not None else create_run_dir(cfg)), restored
 
 
+def finished_line(cfg: ExperimentConfig, run_dir: Path, restored: Restored | None) -> dict[str, Any] | None:
+    """The last metrics line of a resumed run whose checkpoint already holds its whole budget, else None:
+    such a run has nothing left to train, so no trainer (nor Ray) is started for it."""
+    if restored is None or int(restored.state["iteration"]) < cfg.train.iterations:
+        return None
+    return (read_metrics(run_dir) or [{}])[-1]
+
+
 def train_serial(
     cfg: ExperimentConfig,
     resume: Path | None = None,
@@ -300,6 +309,9 @@ def train_serial(
     Returns the run directory and the last metrics line.
     """
     cfg, run_dir, restored = start_run(cfg, resume)
+    finished = finished_line(cfg, run_dir, restored)
+    if finished is not None:
+        return run_dir, finished
     trainer = SerialTrainer(cfg, run_dir, progress=progress)
     if restored is not None:
         trainer.load_state_dict(restored.state, restored.replay_path)

@@ -65,6 +65,15 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
         assert gt["drift_mean_m"].median() < 0.05
         assert json.loads((run_dir / "eval" / "summary.json").read_text())["replay"]["scenes"][SCENE]
 
+    # Evaluated at their checkpoints on this scene: --skip-evaluated keeps that and answers with what was stored.
+    stamps = {run_dir: (run_dir / "eval" / "episodes.parquet").stat().st_mtime_ns for run_dir in trained_runs}
+    kept = evaluate_runs(trained_runs, [SCENE], num_workers=2, progress=False, skip_evaluated=True)
+    assert kept == [json.loads((d / "eval" / "summary.json").read_text())["replay"] for d in trained_runs]
+    assert [s["scenes"][SCENE]["replay_irl"]["success"] for s in kept[:2]] == [
+        s["scenes"][SCENE]["replay_irl"]["success"] for s in summaries[:2]
+    ]
+    assert {d: (d / "eval" / "episodes.parquet").stat().st_mtime_ns for d in trained_runs} == stamps
+
     # The first run among the reacting crowd too: its replay rows stay, the two crowds side by side.
     (reactive,) = evaluate_runs(trained_runs[:1], [SCENE], num_workers=2, progress=False, crowd="social_force")
     assert reactive["crowd"] == "social_force"
@@ -138,7 +147,10 @@ def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
     }
     assert set(report["summary"]) == {"students003", "zara"}
     assert re.search(r"trained 6 runs in \d+ s", result.stdout)
-    # Running it again continues: every run is already at its budget.
+    # Running it again continues: every run is already at its budget and evaluated, so neither is redone.
+    kept = sorted(out.glob("runs/*/eval/*")) + sorted(out.glob("runs/*/checkpoints/*/*"))
+    stamps = {path: path.stat().st_mtime_ns for path in kept}
     again = reproduce()
     assert again.returncode == 0, again.stderr[-2000:]
     assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000600"
+    assert len(kept) >= 6 * 3 and {path: path.stat().st_mtime_ns for path in kept} == stamps

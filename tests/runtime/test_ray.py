@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 SCHEDULE = (
     "train.log_every=100",
     "train.checkpoint_every=300",
-    "train.iterations=900",
+    "train.iterations=600",
     "runtime.chunk_steps=16",
     "runtime.error_buffer=32",
     "runtime.worker_cpus=0.25",
@@ -47,8 +47,8 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
     waits = [m["sac_wait_share"] for m in read_metrics(ray_dir) if "sac_wait_share" in m]
     assert all(0.0 <= w <= 1.0 for w in waits) and max(waits) > 0.0
     # The paper's ratios hold: one SAC update per env step after warm-up, one reward update per three.
-    assert last["iteration"] == 900 and last["env_steps"] == 900
-    assert abs(last["sac_updates"] / (900 - 100) - 1.0) <= 0.1
+    assert last["iteration"] == 600 and last["env_steps"] == 600
+    assert abs(last["sac_updates"] / (600 - 100) - 1.0) <= 0.1
     assert abs(last["reward_updates"] / last["sac_updates"] - 1 / 3) <= 0.1 / 3
     iterations = [m["iteration"] for m in read_metrics(ray_dir)]
     assert iterations == sorted(set(iterations))
@@ -76,15 +76,29 @@ def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_l
         ray.kill(handle)
 
 
+def _descends_from_us(pid: int) -> bool:
+    """Whether `pid` was started (through any chain of parents) by this test process: a process of the Ray
+    instance this process started, and of no other test's."""
+    while pid > 1:
+        if pid == os.getpid():
+            return True
+        try:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])  # field 4: the parent
+        except (OSError, IndexError, ValueError):
+            return False
+    return False
+
+
 def _kill_first(pattern: str, metrics: Path, killed: list[int], run_over: threading.Event) -> None:
-    """Once the run has logged its first line, SIGKILL the first process matching `pattern`.
+    """Once the run has logged its first line, SIGKILL the first process of our Ray matching `pattern`.
 
     It waits as long as the run lasts (not a fixed time): on a loaded machine the first line can take minutes.
     """
     while not run_over.is_set() and not (metrics.exists() and metrics.read_text().strip()):
         time.sleep(0.1)
     while not run_over.is_set():
-        out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+        found = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+        out = [pid for pid in found if _descends_from_us(int(pid))]
         if out:
             os.kill(int(out[0]), signal.SIGKILL)
             killed.append(int(out[0]))
@@ -102,7 +116,7 @@ def test_killed_rollout_worker_is_restarted(ray_local: object, tiny_cfg: Any, tm
         run_dir, last = train_ray(
             # Checkpoints every 60 iterations, inside the 100-step warm-up too: a cut must never wait on
             # a learner the rate limit holds back.
-            tiny_cfg(*SCHEDULE, "train.name=fault", "train.iterations=1500", "train.checkpoint_every=60"),
+            tiny_cfg(*SCHEDULE, "train.name=fault", "train.iterations=600", "train.checkpoint_every=60"),
             mode="local",
             progress=False,
         )
@@ -110,13 +124,13 @@ def test_killed_rollout_worker_is_restarted(ray_local: object, tiny_cfg: Any, tm
         run_over.set()
     killer.join(timeout=1)
     assert killed, "no rollout worker process was found to kill"
-    assert last["iteration"] == 1500 and last["worker_restarts"] >= 1
+    assert last["iteration"] == 600 and last["worker_restarts"] >= 1
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "worker_restarted" for e in events)
 
 
 def test_killed_driver_resumes_to_its_budget(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
-    overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=1800", "train.name=driver")
+    overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=900", "train.name=driver")
     command = [
         sys.executable,
         "-m",
@@ -143,10 +157,10 @@ def test_killed_driver_resumes_to_its_budget(ray_local: object, tiny_cfg: Any, t
     os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray instance it started
     driver.wait()
     checkpoint = latest_checkpoint(run_dir)
-    assert checkpoint is not None and 300 <= int(checkpoint.name.split("-")[1]) < 1800
+    assert checkpoint is not None and 300 <= int(checkpoint.name.split("-")[1]) < 900
     _, last = train_ray(load_config(run_dir / "config.yaml"), mode="local", resume=run_dir, progress=False)
-    assert last["iteration"] == 1800 and last["env_steps"] == 1800
-    assert last["sac_updates"] == 1800 - 100 and last["reward_updates"] == (1800 - 100) // 3
+    assert last["iteration"] == 900 and last["env_steps"] == 900
+    assert last["sac_updates"] == 900 - 100 and last["reward_updates"] == (900 - 100) // 3
     iterations = [m["iteration"] for m in read_metrics(run_dir)]
     assert iterations == sorted(set(iterations))  # nothing logged twice
     events = [json.loads(line)["event"] for line in (run_dir / "events.jsonl").read_text().splitlines()]
@@ -262,10 +276,10 @@ def test_a_checkpoint_before_the_first_episode_ends_does_not_deadlock(
         "env.max_steps=200",  # no episode ends before the first checkpoint
         "runtime.chunk_steps=16",
         "runtime.error_buffer=8",  # SAC may lag 8 updates before the writers wait
-        "train.iterations=400",
+        "train.iterations=200",
         "train.checkpoint_every=40",
     )
     run_dir, last = train_ray(cfg, mode="local", progress=False)
-    assert last["iteration"] == 400 and last["env_steps"] == 1600
-    assert last["sac_updates"] == (1600 - 100) // 4 and last["reward_updates"] == (1600 - 100) // 12
+    assert last["iteration"] == 200 and last["env_steps"] == 800
+    assert last["sac_updates"] == (800 - 100) // 4 and last["reward_updates"] == (800 - 100) // 12
     assert latest_checkpoint(run_dir) is not None

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,13 @@ def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path
     assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150, 200, 250, 300]  # nothing logged twice
 
 
+@pytest.fixture(scope="module")
+def undamaged_run(module_tiny_cfg: Any) -> Path:
+    """One short run; each damage case below damages a copy of it."""
+    run_dir, _ = train_serial(module_tiny_cfg(*SCHEDULE, "train.iterations=100", "train.name=damaged"), progress=False)
+    return run_dir
+
+
 @pytest.mark.parametrize(
     ("damage", "message"),
     [
@@ -109,9 +117,10 @@ def test_resume_continues_exactly_where_it_stopped(tiny_cfg: Any, tmp_path: Path
     ],
 )
 def test_a_damaged_checkpoint_is_one_line_and_keeps_the_history(
-    tiny_cfg: Any, capsys: pytest.CaptureFixture[str], damage: str, message: str
+    undamaged_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str, message: str
 ) -> None:
-    run_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "train.iterations=100", "train.name=damaged"), progress=False)
+    run_dir = tmp_path / "damaged"
+    shutil.copytree(undamaged_run, run_dir)
     pointer = run_dir / "checkpoints" / "latest"
     state = run_dir / "checkpoints" / pointer.read_text().strip() / "state.pt"
     damages = {
@@ -174,7 +183,15 @@ def test_cli_train_and_resume(tiny_cfg: Any, tmp_path: Path, capsys: pytest.Capt
     args = ["train", "--mode", "serial", "--json", "--config", str(REPO / "configs" / "quickstart.yaml")]
     overrides = tiny_cfg.overrides(*SCHEDULE, "train.iterations=120", "train.name=cli")
     assert main([*args, *overrides]) == 0
-    assert main(["train", "--mode", "serial", "--resume", str(tmp_path / "cli"), "--json"]) == 0  # at its budget
+    capsys.readouterr()
+    files = {p: p.read_bytes() for p in (tmp_path / "cli").rglob("*") if p.is_file()}
+    # At its budget: nothing is trained or written, and the run's last line is the answer.
+    for mode in ("serial", "local"):
+        assert main(["train", "--mode", mode, "--resume", str(tmp_path / "cli"), "--json"]) == 0
+        answer = json.loads(capsys.readouterr().out)
+        assert answer == {"run_dir": str(tmp_path / "cli"), **read_metrics(tmp_path / "cli")[-1]}
+        assert answer["iteration"] == 120
+    assert {p: p.read_bytes() for p in (tmp_path / "cli").rglob("*") if p.is_file()} == files
     assert main([*args, *overrides]) == 2  # the directory holds a run
     assert "already holds a run" in capsys.readouterr().err
 

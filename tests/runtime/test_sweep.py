@@ -102,7 +102,7 @@ def test_sweep_file_examples_are_valid() -> None:
 @pytest.mark.ray
 @pytest.mark.slow
 def test_tiny_asha_sweep_writes_the_table_best_config_and_stops_the_weak_trial(
-    tmp_path: Path, data_cfg: Any, capsys: pytest.CaptureFixture[str]
+    ray_local: Any, tmp_path: Path, data_cfg: Any, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = write_sweep(tmp_path, data_cfg.cache_dir)
     assert main(["sweep", "--config", str(path), "--json"]) == 0
@@ -127,7 +127,7 @@ def test_tiny_asha_sweep_writes_the_table_best_config_and_stops_the_weak_trial(
 
 @pytest.mark.ray
 @pytest.mark.slow
-def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: Any) -> None:
+def test_resumed_sweep_does_not_rerun_finished_trials(ray_local: Any, tmp_path: Path, data_cfg: Any) -> None:
     path = write_sweep(
         tmp_path,
         data_cfg.cache_dir,
@@ -173,7 +173,9 @@ def test_resumed_sweep_does_not_rerun_finished_trials(tmp_path: Path, data_cfg: 
 
 @pytest.mark.ray
 @pytest.mark.slow
-def test_actors_trial_runs_the_ray_runtime_inside_its_placement_group(tmp_path: Path, data_cfg: Any) -> None:
+def test_actors_trial_runs_the_ray_runtime_inside_its_placement_group(
+    ray_local: Any, tmp_path: Path, data_cfg: Any
+) -> None:
     small = {"runtime.worker_cpus": 0.25, "runtime.sac_cpus": 0.5, "runtime.reward_cpus": 0.25}
     path = write_sweep(
         tmp_path,

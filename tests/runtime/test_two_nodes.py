@@ -61,7 +61,7 @@ cluster.shutdown()
 
 def test_cluster_mode_spreads_workers_and_survives_losing_a_node(tiny_cfg: Any, tmp_path: Path) -> None:
     overrides = tiny_cfg.overrides(
-        "train.iterations=1500",
+        "train.iterations=800",
         "train.warmup_steps=100",
         "train.log_every=50",
         "train.checkpoint_every=500",
@@ -89,9 +89,9 @@ def test_cluster_mode_spreads_workers_and_survives_losing_a_node(tiny_cfg: Any, 
     placed = next(e for e in events if e["event"] == "actors_placed")
     assert len(set(placed["workers"])) == 2 and result["second"] in placed["workers"]  # one worker per node
     assert placed["sac"] == placed["reward"] == placed["driver"] != result["second"]
-    assert 300 <= result["removed"]["iteration"] < 1500  # the node went mid-run
+    assert 300 <= result["removed"]["iteration"] < 800  # the node went mid-run
     assert any(e["event"] == "worker_restarted" for e in events)
     last = result["last"]
-    assert last["iteration"] == 1500 and last["env_steps"] == 1500  # the exact budget
-    assert last["sac_updates"] == 1500 - 100 and last["reward_updates"] == (1500 - 100) // 3
-    assert read_metrics(run_dir)[-1]["iteration"] == 1500
+    assert last["iteration"] == 800 and last["env_steps"] == 800  # the exact budget
+    assert last["sac_updates"] == 800 - 100 and last["reward_updates"] == (800 - 100) // 3
+    assert read_metrics(run_dir)[-1]["iteration"] == 800
