@@ -531,6 +531,11 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         _check(0 <= self.seed < 2**63, "seed", "must be in [0, 2**63)")
+        _check(
+            self.replay.capacity >= self.sac.batch_size,
+            "replay.capacity",
+            f"must be >= sac.batch_size ({self.sac.batch_size}): a batch is drawn from it",
+        )
         _check_scene_names(self)
 
 
@@ -632,7 +637,17 @@ def config_to_dict(cfg: Any) -> Any:
 
 
 class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, reading 1e-5 (exponent, no dot) as a float as YAML 1.2 does, not as a string."""
+    """PyYAML's safe loader, reading 1e-5 (exponent, no dot) as a float as YAML 1.2 does, not as a string,
+    and refusing a key given twice in one mapping (PyYAML keeps the later value without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)  # type: ignore[no-untyped-call]
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"key {key!r} given twice", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -642,6 +657,15 @@ _Loader.add_implicit_resolver(
 )
 
 
+def read_utf8(path: Path) -> str:
+    """A config or sweep file's text; a file that is not UTF-8 is a one-line ConfigError naming it."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        byte = exc.object[exc.start]
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{byte:02x} at offset {exc.start})") from None
+
+
 def yaml_load(text: str, source: str | None = None) -> Any:
     """Safe-load YAML text (every config, override and sweep file goes through here).
 
@@ -649,6 +673,8 @@ def yaml_load(text: str, source: str | None = None) -> Any:
     """
     try:
         return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except RecursionError:
+        raise ConfigError(f"{source or 'override'}: invalid YAML (nested too deeply)") from None
     except yaml.YAMLError as exc:
         if source is None:
             raise
@@ -672,7 +698,7 @@ def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
         cycle = " -> ".join(str(p) for p in (*chain, path.resolve()))
         raise ConfigError(f"{path}: `defaults:` cycle ({cycle})")
     try:
-        text = path.read_text()
+        text = read_utf8(path)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
     tree = yaml_load(text, str(path)) or {}

@@ -190,6 +190,15 @@ def save_replay(replay: EpisodeReplay, path: str | Path) -> None:
         raise
 
 
+def check_replay_file(path: str | Path) -> None:
+    """Refuse a snapshot that is not a whole Arrow file (cut short by a full disk, say), naming it."""
+    try:
+        with pa.memory_map(str(path), "r") as source:
+            pa.ipc.open_file(source)  # reads the footer: a file cut short has none
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise ValueError(f"{path}: not a readable replay snapshot ({str(exc).splitlines()[0][:120]})") from None
+
+
 def load_replay(path: str | Path) -> EpisodeReplay:
     """Read a snapshot written by `save_replay`."""
     with pa.memory_map(str(path), "r") as source:

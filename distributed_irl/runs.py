@@ -31,7 +31,10 @@ import torch
 
 from distributed_irl.config import ExperimentConfig, load_config, save_config
 from distributed_irl.features.risk import feature_dim
+from distributed_irl.nets.critic import TwinQ
 from distributed_irl.nets.policy import TanhGaussianPolicy
+from distributed_irl.nets.reward import RewardNet
+from distributed_irl.replay import check_replay_file
 
 
 def git_commit() -> str:
@@ -116,12 +119,8 @@ class MetricsLogger:
         self.path = run_dir / "metrics.jsonl"
         if resume_iteration is not None and self.path.exists():
             # Drop lines logged after the checkpoint: the resumed run logs them again.
-            kept = [
-                line
-                for line in self.path.read_text().splitlines()
-                if line and json.loads(line)["iteration"] <= resume_iteration
-            ]
-            write_text_atomic(self.path, "".join(line + "\n" for line in kept))
+            kept = [line for line in read_metrics(run_dir) if line["iteration"] <= resume_iteration]
+            write_text_atomic(self.path, "".join(json.dumps(line) + "\n" for line in kept))
         self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_iteration)
 
     def log(self, metrics: dict[str, Any]) -> None:
@@ -139,8 +138,20 @@ class MetricsLogger:
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
+    """The run's metrics lines; a line that is not a JSON mapping with an iteration is an error naming it."""
     path = Path(run_dir) / "metrics.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.exists() else []
+    lines = []
+    for number, text in enumerate(path.read_text().splitlines() if path.exists() else [], start=1):
+        if not text:
+            continue
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{number}: not a JSON metrics line ({exc.msg}); remove it to resume") from None
+        if not isinstance(line, dict) or not isinstance(line.get("iteration"), int):
+            raise ValueError(f"{path}:{number}: a metrics line without an integer iteration; remove it to resume")
+        lines.append(line)
+    return lines
 
 
 def save_checkpoint(
@@ -225,10 +236,44 @@ def _load_state(path: Path) -> dict[str, Any]:
 
 
 def load_checkpoint(folder: Path) -> tuple[dict[str, Any], Path | None]:
-    """State (loaded with weights_only=True) of a checkpoint folder, and its replay snapshot's path if any."""
+    """State (loaded with weights_only=True) of a checkpoint folder, and its replay snapshot's path if any
+    (checked to be a whole Arrow file here, so a damaged one is named before any actor loads it)."""
     state = _load_state(folder / "state.pt")
     replay_path = folder / "replay.arrow"
-    return state, (replay_path if replay_path.exists() else None)
+    if not replay_path.exists():
+        return state, None
+    check_replay_file(replay_path)
+    return state, replay_path
+
+
+def _shape(tensor: Any) -> str:
+    return "x".join(map(str, tensor.shape)) if hasattr(tensor, "shape") else "missing"
+
+
+def check_shapes(expected: dict[str, torch.Tensor], saved: Any, where: str, key: str, what: str) -> None:
+    """Refuse saved weights that differ from what the config builds (say a size edited since training),
+    naming the config key and both shapes instead of torch's list of every mismatched tensor."""
+    for name, tensor in expected.items():
+        got = saved.get(name) if isinstance(saved, dict) else None
+        if got is None or _shape(got) != _shape(tensor):
+            raise ValueError(
+                f"{where}: {key}: the checkpoint's {what} {name} is {_shape(got)}, the run's config builds "
+                f"{_shape(tensor)} (was {key} edited after training?)"
+            )
+
+
+def check_checkpoint_fits(cfg: ExperimentConfig, state: dict[str, Any], where: str) -> None:
+    """Every net of a checkpoint has the shapes the run's config builds: the policy and critics
+    (`sac.hidden_sizes`) and the reward net (`irl.hidden_sizes`)."""
+    dim = feature_dim(cfg.features)
+    sac = cfg.sac
+    policy = TanhGaussianPolicy(dim, 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    check_shapes(policy.state_dict(), state["sac"].get("policy"), where, "sac.hidden_sizes", "policy")
+    critic = TwinQ(dim, 2, sac.hidden_sizes)
+    check_shapes(critic.state_dict(), state["sac"].get("q"), where, "sac.hidden_sizes", "critic")
+    if state.get("reward") is not None:
+        net = RewardNet(dim, cfg.irl.hidden_sizes, cfg.irl.output)
+        check_shapes(net.state_dict(), state["reward"].get("net"), where, "irl.hidden_sizes", "reward net")
 
 
 def checkpoint_folder(run_dir: Path, checkpoint: str | None) -> Path:
@@ -259,12 +304,8 @@ def load_policy(
     state = _load_state(folder / "state.pt")
     sac = cfg.sac
     policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
-    try:
-        policy.load_state_dict(state["sac"]["policy_average" if sac.policy_average > 0 else "policy"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        reason = str(exc).strip().splitlines()[0]
-        raise ValueError(
-            f"{folder / 'state.pt'}: its policy does not fit {run_dir}/config.yaml ({reason[:160]})"
-        ) from None
+    weights = state["sac"].get("policy_average" if sac.policy_average > 0 else "policy")
+    check_shapes(policy.state_dict(), weights, str(folder / "state.pt"), "sac.hidden_sizes", "policy")
+    policy.load_state_dict(weights)
     policy.eval()
     return cfg, policy

@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from distributed_irl.config import ConfigError, ExperimentConfig, load_config, yaml_load
+from distributed_irl.config import ConfigError, ExperimentConfig, load_config, read_utf8, yaml_load
 
 DISTRIBUTIONS = ("grid", "choice", "uniform", "loguniform")
 SCHEDULERS = ("fifo", "asha")
@@ -173,7 +173,7 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
     """Read and validate a sweep file; every error names the file and the key."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_utf8(path)
     except OSError as exc:
         raise FileNotFoundError(f"{path}: cannot read sweep file ({exc.strerror})") from None
     raw = yaml_load(text, str(path))

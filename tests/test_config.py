@@ -131,3 +131,35 @@ def test_cli_numbers_are_checked_by_argparse(value: str, capsys: pytest.CaptureF
         main(["bench", "env", "--num-envs", value])
     assert info.value.code == 2
     assert f"argument --num-envs: expected an integer > 0, got {value!r}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"train:\n  iterations: 10\n  iterations: 20\n", ":3: invalid YAML (key 'iterations' given twice)"),
+        (b"seed: 1\n# caf\xe9\n", ": not UTF-8 text (byte 0xe9 at offset 13)"),
+        (b"seed: " + b"[" * 5000 + b"]" * 5000 + b"\n", ": invalid YAML (nested too deeply)"),
+        (b"replay:\n  capacity: 16\nsac:\n  batch_size: 32\n", ": replay.capacity: must be >= sac.batch_size (32)"),
+    ],
+)
+def test_a_malformed_config_file_is_one_line_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, message: str
+) -> None:
+    path = tmp_path / "cfg.yaml"
+    path.write_bytes(content)
+    for args in (
+        ["data", "info", "--config", str(path)],
+        ["train", "--config", str(path), f"train.runs_dir={tmp_path}"],
+    ):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"distributed-irl: error: {path}{message}") and len(err.splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.yaml"]  # nothing written
+
+
+def test_a_key_given_twice_in_a_sweep_or_an_override_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="key 'a' given twice"):
+        yaml_load("{a: 1, a: 2}", "x.yaml")
+    with pytest.raises(ConfigError, match=r"override: invalid YAML \(nested too deeply\)"):
+        load_config(None, ["seed=" + "[" * 5000 + "]" * 5000])
+    assert yaml_load("a: {b: 1}\nc: {b: 2}\n") == {"a": {"b": 1}, "c": {"b": 2}}  # the same key in two mappings

@@ -75,6 +75,15 @@ class ReplayBuffer:
         self.limits = limits
         self.rng = np.random.default_rng(seed)
         self.budget = budget
+        self.draining = False
+        """Set while the driver cuts a checkpoint: no chunk comes until it is over, so a consumer that the
+        rate limit holds back returns from its call instead of waiting (`draining`)."""
+
+    def set_draining(self, draining: bool) -> None:
+        self.draining = draining
+
+    def is_draining(self) -> bool:
+        return self.draining
 
     @property
     def num_inserted(self) -> int:

@@ -137,12 +137,13 @@ class RayTrainer:
             and self.reward_updates >= self.target_reward
         )
 
-    def event(self, kind: str, **details: Any) -> None:
-        """Append a fault or recovery to events.jsonl and say it on stderr."""
+    def event(self, kind: str, quiet: bool = False, **details: Any) -> None:
+        """Append an event (a fault, a recovery, a checkpoint) to events.jsonl; say it on stderr unless quiet."""
         record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "event": kind, "iteration": self.iteration, **details}
         with (self.run_dir / "events.jsonl").open("a") as handle:
             handle.write(json.dumps(record) + "\n")
-        tqdm.write(f"[distributed-irl] {kind}: {details}")
+        if not quiet:
+            tqdm.write(f"[distributed-irl] {kind}: {details}")
 
     def counters(self, rates: dict[str, float]) -> dict[str, Any]:
         lag = [self.policy_version - v for v in self.used_versions if v >= 0]
@@ -313,21 +314,20 @@ class RayTrainer:
                 reward_launched += 1
 
         def drain() -> None:
-            """Finish every call in flight: learners first (fed the chunks they may still need), then workers."""
-            while any(kind in ("sac", "reward") for kind, _ in pending.values()):
-                launch_workers()
-                if not in_flight("chunk") and not self.replay_open:
-                    # The writers wait for a consumer that lags (say SAC, after a fast warm-up) while the learner
-                    # in flight waits for their chunks (say the reward learner, for its first episodes): the
-                    # lagging one must run, or neither call ends.
-                    launch_learners()
-                for ref in ray.wait(list(pending), num_returns=1, timeout=1.0)[0]:
-                    if ref in pending:
-                        handle(ref)
+            """Finish the calls in flight and launch none: a cut within one learner call and one chunk per worker.
+
+            The replay is told it is draining, so a learner that its rate limit holds back returns at once
+            with the updates it made, instead of waiting for chunks that come only after the cut (the
+            reward learner waiting for its first episode while the writers wait for SAC would never end).
+            """
+            nonlocal sac_launched, reward_launched
+            ray.get(self.replay.set_draining.remote(True))
             while pending:
-                for ref in ray.wait(list(pending), num_returns=len(pending))[0]:
+                for ref in ray.wait(list(pending), num_returns=1)[0]:
                     if ref in pending:
                         handle(ref)
+            ray.get(self.replay.set_draining.remote(False))  # the replay a rebuild made is not draining anyway
+            sac_launched, reward_launched = self.sac_updates, self.reward_updates  # what a cut call did not make
 
         def handle(ref: Any) -> None:
             kind, index = pending.pop(ref)
@@ -413,14 +413,13 @@ class RayTrainer:
                 time.sleep(_WAIT_S)
                 continue
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            before = self.iteration
             for ref in ready:
                 if ref in pending:  # a rebuild may have dropped it
                     handle(ref)
             now = time.perf_counter()
             self.elapsed_s += now - last
             last = now
-            bar.update(max(0, min(self.iteration, total) - min(before, total)))
+            bar.update(max(0, min(self.iteration, total) - bar.n))
             # The line at the budget waits for the learners to finish, so it holds the final counters.
             if (next_log <= self.iteration < total) or self.done():
                 span = max(now - mark["time"], 1e-9)
@@ -445,8 +444,16 @@ class RayTrainer:
                 )
             if (next_checkpoint <= self.iteration < total) or self.done():
                 try:
+                    cut = time.perf_counter()
                     drain()
-                    self.checkpoint()
+                    folder = self.checkpoint()
+                    self.event(
+                        "checkpoint",
+                        due=min(next_checkpoint, total),
+                        folder=folder.name,
+                        drain_s=round(time.perf_counter() - cut, 3),
+                        quiet=True,
+                    )
                 except RayActorError as exc:  # the replay, asked directly while draining, or an actor in its snapshot
                     rebuild(f"an actor died during a checkpoint: {type(exc).__name__}")
                 next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every

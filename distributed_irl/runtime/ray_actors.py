@@ -78,7 +78,8 @@ class _SACLearner(_Located):
         self.request = self.replay.sample_many.remote(self.batch_size, self.prefetch, "sac")
 
     def train(self, num_updates: int, reward_weights: Weights | None) -> tuple[list[dict[str, float]], Any]:
-        """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once."""
+        """`num_updates` updates (waiting on the replay's rate limit), then publish the policy once; fewer
+        when the rate limit holds it back while the replay is draining."""
         if reward_weights is not None:
             self.learner.set_reward_weights(reward_weights)
         metrics = []
@@ -91,6 +92,8 @@ class _SACLearner(_Located):
                 asked = time.perf_counter()
                 granted = ray.get(self.request)
                 self._ask()  # the next request travels while these batches train
+                if not granted and ray.get(self.replay.is_draining.remote()):
+                    break  # a checkpoint's cut: the chunks these updates wait for come after it
                 if not granted:  # rate-limited: the env has not paid for these updates yet
                     time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
                     backoff = min(2 * backoff, _MAX_BACKOFF_S)
@@ -141,6 +144,8 @@ class _RewardLearner(_Located):
         backoff = _MIN_BACKOFF_S
         while len(metrics) < num_updates:
             episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
+            if episodes is None and ray.get(self.replay.is_draining.remote()):
+                break  # a checkpoint's cut (see `_SACLearner.train`)
             if episodes is None:
                 time.sleep(backoff)
                 backoff = min(2 * backoff, _MAX_BACKOFF_S)

@@ -28,6 +28,7 @@ from distributed_irl.envs.demos import load_demos
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.runs import (
     MetricsLogger,
+    check_checkpoint_fits,
     create_run_dir,
     load_checkpoint,
     load_run_config,
@@ -283,6 +284,9 @@ def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentCon
         cfg = load_run_config(resume)
         folder = resume_checkpoint(resume)
         restored = Restored(folder, *load_checkpoint(folder)) if folder is not None else None
+        if restored is not None:
+            check_checkpoint_fits(cfg, restored.state, str(restored.folder / "state.pt"))
+        read_metrics(resume)  # a damaged line is named now, not after the actors start
     else:
         run_dir_path(cfg)
     prepare_inputs(cfg)

@@ -19,6 +19,7 @@ from distributed_irl.runs import latest_checkpoint, read_metrics
 from distributed_irl.runtime.driver import RayTrainer, train_ray
 from distributed_irl.runtime.faults import process_session
 from distributed_irl.runtime.placement import actor_bundles
+from distributed_irl.runtime.ray_actors import _RolloutWorker
 from distributed_irl.runtime.serial import prepare_inputs, train_serial
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -35,7 +36,8 @@ SCHEDULE = (
 
 
 def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: Any, tmp_path: Path) -> None:
-    ray_dir, last = train_ray(tiny_cfg(*SCHEDULE, "train.name=ray"), mode="local", progress=False)
+    cfg = tiny_cfg(*SCHEDULE, "train.name=ray", "train.checkpoint_every=50", "train.log_every=20")
+    ray_dir, last = train_ray(cfg, mode="local", progress=False)
     serial_dir, _ = train_serial(tiny_cfg(*SCHEDULE, "train.name=serial", "train.iterations=200"), progress=False)
     assert {p.name for p in ray_dir.iterdir()} >= {p.name for p in serial_dir.iterdir()}
     serial_names = set().union(*(m.keys() for m in read_metrics(serial_dir)))
@@ -52,6 +54,14 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
     assert abs(last["reward_updates"] / last["sac_updates"] - 1 / 3) <= 0.1 / 3
     iterations = [m["iteration"] for m in read_metrics(ray_dir)]
     assert iterations == sorted(set(iterations))
+    # Every checkpoint is cut within a chunk (the one that crossed its due iteration) and the drain, which
+    # launches nothing (the worker's chunk in flight at most), so the metrics go on through it without a gap.
+    chunk = cfg.runtime.chunk_steps  # iterations per chunk: one env
+    events = [json.loads(line) for line in (ray_dir / "events.jsonl").read_text().splitlines()]
+    cuts = [e for e in events if e["event"] == "checkpoint"]
+    assert [e["due"] for e in cuts] == list(range(50, 601, 50))
+    assert all(e["due"] <= e["iteration"] < e["due"] + 2 * chunk for e in cuts), cuts
+    assert max(b - a for a, b in zip(iterations, iterations[1:])) < cfg.train.log_every + 2 * chunk, iterations
 
 
 def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_local: Any, tiny_cfg: Any) -> None:
@@ -283,3 +293,66 @@ def test_a_checkpoint_before_the_first_episode_ends_does_not_deadlock(
     assert last["iteration"] == 200 and last["env_steps"] == 800
     assert last["sac_updates"] == (800 - 100) // 4 and last["reward_updates"] == (800 - 100) // 12
     assert latest_checkpoint(run_dir) is not None
+
+
+class _WorkerThatDies(_RolloutWorker):
+    """A rollout worker whose process exits once, at one point of its first chunk after warm-up: before
+    its write into the replay, while the write is in flight (the chunk an object the worker owns), or
+    after it landed but before the receipt reaches the driver. A marker file makes the death happen once,
+    so the worker Ray restarts carries on."""
+
+    def __init__(self, stage: str, marker: str, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.stage, self.marker = stage, Path(marker)
+
+    def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Any) -> Any:
+        import ray
+
+        if random or self.marker.exists():
+            return super().collect_into(replay, num_steps, random, weights)
+        self.marker.write_text(self.stage)
+        chunk = self.collect(num_steps, random, weights)
+        if self.stage == "before_write":
+            os._exit(1)
+        write = replay.add_chunk.remote(chunk.transitions)
+        if self.stage == "during_write":
+            os._exit(1)  # the replay may not have fetched the chunk yet: its owner is gone
+        ray.get(write)
+        os._exit(1)  # after_write: stored, but no receipt
+
+
+@pytest.mark.parametrize("stage", ["before_write", "during_write", "after_write"])
+def test_a_worker_dying_at_any_point_of_its_write_is_a_restart(
+    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stage: str
+) -> None:
+    from ray import cloudpickle  # Ray's own copy pickles its actors' classes
+
+    from distributed_irl.runtime import driver
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the actor's class travels with it
+    marker = tmp_path / "died"
+
+    class Factory(_WorkerThatDies):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__(stage, str(marker), **kwargs)
+
+    monkeypatch.setattr(driver, "_RolloutWorker", Factory)
+    # 8 envs and 32-step chunks: 256 transitions, over Ray's 100 KiB inline limit, so the chunk is an object
+    # in the store that the worker owns.
+    cfg = tiny_cfg(
+        *SCHEDULE,
+        f"train.name={stage}",
+        "train.num_envs=8",
+        "train.sac_every=8",
+        "train.reward_every=24",
+        "runtime.chunk_steps=32",
+        "train.iterations=200",
+        "train.checkpoint_every=100",
+    )
+    run_dir, last = train_ray(cfg, mode="local", progress=False)
+    assert marker.read_text() == stage  # it did die there
+    assert last["iteration"] == 200 and last["env_steps"] == 1600  # the exact budget
+    assert last["sac_updates"] == (1600 - 100) // 8 and last["reward_updates"] == (1600 - 100) // 24
+    assert last["worker_restarts"] == 1
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")] == ["worker_restarted"]

@@ -147,6 +147,56 @@ def test_a_damaged_checkpoint_is_one_line_and_keeps_the_history(
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
 
 
+@pytest.mark.parametrize(
+    ("damage", "file", "message"),
+    [
+        (
+            "sac_sizes",
+            "state.pt",
+            "sac.hidden_sizes: the checkpoint's policy net.0.weight is 32x80, the run's config builds 64x80",
+        ),
+        (
+            "reward_sizes",
+            "state.pt",
+            "irl.hidden_sizes: the checkpoint's reward net net.0.weight is 16x80, the run's config builds 8x80",
+        ),
+        ("truncated_replay", "replay.arrow", "not a readable replay snapshot"),
+        ("garbage_metrics", "metrics.jsonl", ":3: not a JSON metrics line"),
+    ],
+)
+def test_a_run_that_no_longer_fits_is_one_line_naming_the_file(
+    undamaged_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str, file: str, message: str
+) -> None:
+    run_dir = tmp_path / "edited"
+    shutil.copytree(undamaged_run, run_dir)
+    folder = run_dir / "checkpoints" / (run_dir / "checkpoints" / "latest").read_text().strip()
+    config = run_dir / "config.yaml"
+    if damage == "sac_sizes":  # the sizes edited after training
+        config.write_text(config.read_text().replace("hidden_sizes:\n  - 32\n  - 32", "hidden_sizes:\n  - 64\n  - 64"))
+    elif damage == "reward_sizes":
+        config.write_text(config.read_text().replace("hidden_sizes:\n  - 16\n  - 16", "hidden_sizes:\n  - 8\n  - 8"))
+    elif damage == "truncated_replay":
+        replay = folder / "replay.arrow"
+        replay.write_bytes(replay.read_bytes()[:1000])  # a disk that filled up
+    else:
+        metrics = run_dir / "metrics.jsonl"
+        metrics.write_text(metrics.read_text() + '{"iteration": 1\n')
+    path = folder / file if file != "metrics.jsonl" else run_dir / file
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    commands = [
+        ["train", "--mode", "serial", "--resume", str(run_dir)],
+        ["train", "--mode", "local", "--resume", str(run_dir)],
+    ]
+    if damage == "sac_sizes":
+        commands.append(["evaluate", "--run", str(run_dir), "--scenes", "students003"])
+    for args in commands:
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"distributed-irl: error: {path}") and message in err, err
+        assert len(err.splitlines()) == 1, err
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before  # nothing written
+
+
 def test_a_runs_dir_that_is_a_file_fails_before_any_work(
     tiny_cfg: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
