@@ -256,8 +256,11 @@ class RayTrainer:
         sac_launched, reward_launched = self.sac_updates, self.reward_updates  # a resumed run starts from its counters
         failures = [0] * len(self.workers)
         restarting = [0] * len(self.workers)
-        """Calls that failed since the worker's last chunk: while Ray brings it back they fail as unavailable,
-        which is no new death (each such failure waits a second; `_MAX_RESTART_S` of them is too many)."""
+        """Calls that failed since the worker last answered (each waits a second; `_MAX_RESTART_S` is too many)."""
+        answered = [True] * len(self.workers)
+        """Whether the worker's process answered since its last failure. A failed call to such a process is a
+        death; after one, the worker is asked for its process id until the restarted one answers, and only
+        then given chunks again, so a restarted process that dies at once is a death too."""
         chunk_size = rt.chunk_steps * train.num_envs
         next_log = (self.iteration // train.log_every + 1) * train.log_every
         next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
@@ -277,7 +280,7 @@ class RayTrainer:
         def launch_workers() -> None:
             if train.algo == "det_medirl" and in_flight("rollout"):
                 return
-            busy = {i for k, i in pending.values() if k in ("chunk", "rollout")}
+            busy = {i for k, i in pending.values() if k in ("chunk", "rollout", "ping")}
             room = self.budget - self.inserted - chunk_size * in_flight("chunk")
             if room <= 0:
                 return
@@ -287,6 +290,9 @@ class RayTrainer:
                 return
             for i, worker in enumerate(self.workers):
                 if i in busy or room <= 0:
+                    continue
+                if not answered[i]:
+                    pending[worker.process.remote()] = ("ping", i)
                     continue
                 weights = self.policy_ref if self.sent_versions[i] < self.policy_version else None
                 random = self.inserted + chunk_size * in_flight("chunk") < train.warmup_steps
@@ -338,10 +344,12 @@ class RayTrainer:
                     # The worker lives: its write into the replay failed because the replay died.
                     rebuild(f"replay actor died under a worker's write: {type(exc).__name__}")
                     return
-                if kind in ("chunk", "rollout"):
-                    if restarting[index] > _MAX_RESTART_S:
+                if kind in ("chunk", "rollout", "ping"):
+                    gone = kind == "ping" and not isinstance(exc, ActorUnavailableError)  # no restart left
+                    if restarting[index] > _MAX_RESTART_S or gone:
                         raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
-                    if not (restarting[index] and isinstance(exc, ActorUnavailableError)):
+                    if kind != "ping" and answered[index]:
+                        answered[index] = False
                         self.worker_restarts += 1
                         failures[index] += 1
                         if failures[index] > rt.max_worker_restarts + 1:
@@ -357,10 +365,13 @@ class RayTrainer:
                     return
                 rebuild(f"{kind} actor died: {type(exc).__name__}")
                 return
-            if kind in ("chunk", "rollout"):
-                failures[index] = 0
+            if kind in ("chunk", "rollout", "ping"):
+                failures[index] = 0 if kind != "ping" else failures[index]  # a chunk, not an answer, ends a streak
                 restarting[index] = 0
-            if kind == "chunk":
+                answered[index] = True
+            if kind == "ping":
+                self.worker_processes[index] = result  # the restarted process: its receipts are no new restart
+            elif kind == "chunk":
                 self.inserted = max(self.inserted, result.insert.num_inserted)
                 self.replay_open = result.insert.can_insert
                 self.window.add_episodes(result.episodes)

@@ -46,6 +46,10 @@ class _Located:
     def node_id(self) -> str:
         return str(ray.get_runtime_context().get_node_id())
 
+    def process(self) -> str:
+        """Ray's id of this process (as in `ChunkReceipt.process`): the driver's check that a restart is done."""
+        return str(ray.get_runtime_context().get_worker_id())
+
 
 class _RolloutWorker(RolloutWorker, _Located):
     """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).

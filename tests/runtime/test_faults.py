@@ -15,10 +15,10 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 def test_each_fault_once_is_survived_and_counted(tiny_cfg: Any, tmp_path: Path) -> None:
     cfg = tiny_cfg(
-        "train.iterations=2400",
+        "train.iterations=1200",
         "train.warmup_steps=100",
-        "train.log_every=24",
-        "train.checkpoint_every=200",
+        "train.log_every=12",
+        "train.checkpoint_every=100",
         "env.max_steps=60",
         f"train.runs_dir={tmp_path / 'runs'}",
     )
@@ -30,9 +30,9 @@ def test_each_fault_once_is_survived_and_counted(tiny_cfg: Any, tmp_path: Path) 
     chunk = cfg.runtime.chunk_steps * cfg.train.num_envs
     by_fault = {r["fault"]: r for r in results}
     assert by_fault["rollout_worker"]["lost_transitions"] <= chunk  # at most the chunk it was collecting
-    # Faults strike at 120, 360, ... 1080 (the first half of the budget). What was collected since the last
-    # checkpoint is collected again: less than a checkpoint interval (200 iterations of one env, taken at the
-    # first chunk that crosses it).
+    # Faults strike at 60, 180, ... 540 (the first half of the budget). What was collected since the last
+    # checkpoint is collected again: less than a checkpoint interval (100 iterations of one env, taken at the
+    # first chunk that crosses it) and a chunk.
     for fault in ("replay", "sac_learner", "reward_learner", "driver"):
         assert 0 <= by_fault[fault]["lost_transitions"] < cfg.train.checkpoint_every + chunk, by_fault[fault]
     assert all(r["recovery_s"] < 120 for r in results)

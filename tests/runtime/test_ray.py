@@ -295,53 +295,57 @@ def test_a_checkpoint_before_the_first_episode_ends_does_not_deadlock(
     assert latest_checkpoint(run_dir) is not None
 
 
-class _WorkerThatDies(_RolloutWorker):
-    """A rollout worker whose process exits once, at one point of its first chunk after warm-up: before
-    its write into the replay, while the write is in flight (the chunk an object the worker owns), or
-    after it landed but before the receipt reaches the driver. A marker file makes the death happen once,
-    so the worker Ray restarts carries on."""
+STAGES = ("before_write", "during_write", "after_write")
 
-    def __init__(self, stage: str, marker: str, **kwargs: Any) -> None:
+
+class _WorkerThatDies(_RolloutWorker):
+    """A rollout worker whose process exits at one point of a chunk after warm-up, a new point each time:
+    before its write into the replay, while the write is in flight (the chunk an object the worker owns),
+    and after it landed but before the receipt reaches the driver. A file counts the deaths, so the
+    worker Ray restarts dies at the next point, then carries on."""
+
+    def __init__(self, deaths: str, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.stage, self.marker = stage, Path(marker)
+        self.deaths = Path(deaths)
 
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Any) -> Any:
         import ray
 
-        if random or self.marker.exists():
+        died = self.deaths.read_text().split() if self.deaths.exists() else []
+        if random or len(died) == len(STAGES):
             return super().collect_into(replay, num_steps, random, weights)
-        self.marker.write_text(self.stage)
+        stage = STAGES[len(died)]
+        self.deaths.write_text(" ".join([*died, stage]))
         chunk = self.collect(num_steps, random, weights)
-        if self.stage == "before_write":
+        if stage == "before_write":
             os._exit(1)
         write = replay.add_chunk.remote(chunk.transitions)
-        if self.stage == "during_write":
+        if stage == "during_write":
             os._exit(1)  # the replay may not have fetched the chunk yet: its owner is gone
         ray.get(write)
         os._exit(1)  # after_write: stored, but no receipt
 
 
-@pytest.mark.parametrize("stage", ["before_write", "during_write", "after_write"])
 def test_a_worker_dying_at_any_point_of_its_write_is_a_restart(
-    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stage: str
+    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from ray import cloudpickle  # Ray's own copy pickles its actors' classes
 
     from distributed_irl.runtime import driver
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the actor's class travels with it
-    marker = tmp_path / "died"
+    deaths = tmp_path / "deaths"
 
-    class Factory(_WorkerThatDies):
+    class Dying(_WorkerThatDies):
         def __init__(self, **kwargs: Any) -> None:
-            super().__init__(stage, str(marker), **kwargs)
+            super().__init__(str(deaths), **kwargs)
 
-    monkeypatch.setattr(driver, "_RolloutWorker", Factory)
+    monkeypatch.setattr(driver, "_RolloutWorker", Dying)
     # 8 envs and 32-step chunks: 256 transitions, over Ray's 100 KiB inline limit, so the chunk is an object
     # in the store that the worker owns.
     cfg = tiny_cfg(
         *SCHEDULE,
-        f"train.name={stage}",
+        "train.name=dying",
         "train.num_envs=8",
         "train.sac_every=8",
         "train.reward_every=24",
@@ -350,9 +354,10 @@ def test_a_worker_dying_at_any_point_of_its_write_is_a_restart(
         "train.checkpoint_every=100",
     )
     run_dir, last = train_ray(cfg, mode="local", progress=False)
-    assert marker.read_text() == stage  # it did die there
+    assert deaths.read_text().split() == list(STAGES)  # it died at each point
     assert last["iteration"] == 200 and last["env_steps"] == 1600  # the exact budget
     assert last["sac_updates"] == (1600 - 100) // 8 and last["reward_updates"] == (1600 - 100) // 24
-    assert last["worker_restarts"] == 1
+    assert last["worker_restarts"] == len(STAGES)
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
-    assert [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")] == ["worker_restarted"]
+    faults = [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")]
+    assert faults == ["worker_restarted"] * len(STAGES)
