@@ -366,7 +366,8 @@ class RayTrainer:
                 rebuild(f"{kind} actor died: {type(exc).__name__}")
                 return
             if kind in ("chunk", "rollout", "ping"):
-                failures[index] = 0 if kind != "ping" else failures[index]  # a chunk, not an answer, ends a streak
+                if kind != "ping":  # a chunk, not an answer, ends a streak of deaths
+                    failures[index] = 0
                 restarting[index] = 0
                 answered[index] = True
             if kind == "ping":
