@@ -251,7 +251,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class FeaturesConfig:
-    """Constants of the 80-entry risk features (IMPLEMENTATION_NOTES §1.3-§1.4), in metres."""
+    """Constants of the 80-entry risk features, in metres (README "Risk features")."""
 
     inner_radius_m: float = 0.65
     """Radius of the inner risk ring (the paper's 0.65 m)."""
@@ -301,7 +301,7 @@ class FeaturesConfig:
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Soft actor-critic (Haarnoja et al. 2018b) with the paper's overrides (IMPLEMENTATION_NOTES §6)."""
+    """Soft actor-critic (Haarnoja et al. 2018b) with the paper's overrides; README "Training" lists them."""
 
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers of the policy and of each Q network (ReLU)."""

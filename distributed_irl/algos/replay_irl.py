@@ -1,6 +1,6 @@
 """ReplayIRL reward learning: the paper's L_obs - L_IS as a per-step discriminator likelihood.
 
-IMPLEMENTATION_NOTES §4.3: with f_t = gamma^t R(s_t) and D_t = e^{f_t} / (e^{f_t} + pi(a_t|s_t)),
+Read as a discriminator: with f_t = gamma^t R(s_t) and D_t = e^{f_t} / (e^{f_t} + pi(a_t|s_t)),
 L_obs - L_IS is (up to a theta-free term) E_E[sum_t log D_t] + E_B[sum_t log(1 - D_t)] when the
 expert and replay halves of the mixture are each averaged over their own episodes and then
 added. We minimise the equivalent binary cross-entropy on the logit f_t - log pi(a_t|s_t):

@@ -1,6 +1,6 @@
 """Soft actor-critic with automatic temperature (Haarnoja et al. 2018b, arXiv 1812.05905); no ray, no I/O.
 
-The losses are module-level functions returning `(loss, metrics)` (STYLE.md §4); `SAC` only adds the
+The losses are module-level functions returning `(loss, metrics)`; `SAC` only adds the
 networks, AdamW optimisers, ExponentialLR schedulers and the update order around them:
 
     critic step (Eq. 5-6) -> actor step (Eq. 7) -> temperature step (Eq. 18) -> Polyak (tau) -> lr decay.

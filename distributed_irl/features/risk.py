@@ -6,7 +6,7 @@ pedestrians (no Python loop over either), and the column layout (`FEATURE_BLOCKS
 does no I/O. The same function builds the agent's observations and the expert demonstrations, so
 the two cannot drift apart.
 
-Layout (IMPLEMENTATION_NOTES §1.1), with the default 6 speed bins:
+Layout, with the default 6 speed bins:
 
 =======  ====  ==============  ============================================================
 columns  size  block           encoding
@@ -33,7 +33,7 @@ Departures from the authors' code (`ranok92/deepirl`, `DroneFeatureRisk_speedv2`
 
 1. Units: metres and seconds instead of UCY pixels and frames. Radii 0.65 m / 1.0 m are the
    ReplayIRL paper's; tau_risk = r_int = 0.34 m and 6 speed bins of 0.25 m/s over [0, 1.5) m/s
-   follow the metric port of IMPLEMENTATION_NOTES §1.4. Every constant is a `FeaturesConfig`
+   are the authors' pixel constants converted to metres. Every constant is a `FeaturesConfig`
    field.
 2. Frame: world angles CCW from +x with forward = heading, instead of the original image frame
    ((row, col), "up" = (-1, 0), clockwise headings in degrees). Only the frame changes; left and
@@ -256,7 +256,7 @@ def risk_features(
     cfg: FeaturesConfig,
     dt: float,
 ) -> np.ndarray:
-    """Binary risk features of B agents among N pedestrians (IMPLEMENTATION_NOTES §1.3).
+    """Binary risk features of B agents among N pedestrians (the layout above).
 
     Args:
         agent_pos: (B, 2) float, agent position in metres, world frame.

@@ -1,4 +1,4 @@
-"""State-only learned reward R_theta(s) of ReplayIRL (IMPLEMENTATION_NOTES §4.3 item 8); no ray."""
+"""State-only learned reward R_theta(s) of ReplayIRL (no action, no shaping term); no ray."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """Tests of the 80-entry risk features: hand-built scenes with known answers, block invariants,
-and agreement with a slow per-pedestrian reference written straight from IMPLEMENTATION_NOTES §1.3."""
+and agreement with a slow per-pedestrian reference written
+straight from the feature definitions in features/risk.py."""
 
 from __future__ import annotations
 
