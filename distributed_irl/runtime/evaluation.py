@@ -69,12 +69,12 @@ def evaluate_runs(
     With `skip_evaluated`, a run already evaluated at the same checkpoint on every one of `scenes` among
     `crowd` keeps its evaluation, and its stored summary is returned (a reproduction run again continues).
     """
-    if skip_evaluated:
-        stored = {run_dir: _current_summary(run_dir, scenes, checkpoint, crowd) for run_dir in run_dirs}
-        todo = [run_dir for run_dir in run_dirs if stored[run_dir] is None]
-        fresh = dict(zip(todo, _evaluate(todo, scenes, checkpoint, mode, num_workers, progress, crowd) if todo else []))
-        return [stored[run_dir] or fresh[run_dir] for run_dir in run_dirs]
-    return _evaluate(run_dirs, scenes, checkpoint, mode, num_workers, progress, crowd)
+    if not skip_evaluated:
+        return _evaluate(run_dirs, scenes, checkpoint, mode, num_workers, progress, crowd)
+    stored = {run_dir: _current_summary(run_dir, scenes, checkpoint, crowd) for run_dir in run_dirs}
+    todo = [run_dir for run_dir in run_dirs if stored[run_dir] is None]
+    fresh = dict(zip(todo, _evaluate(todo, scenes, checkpoint, mode, num_workers, progress, crowd))) if todo else {}
+    return [stored[run_dir] or fresh[run_dir] for run_dir in run_dirs]
 
 
 def _evaluate(
