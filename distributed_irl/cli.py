@@ -7,13 +7,13 @@ import dataclasses
 import json
 import math
 import sys
-import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from distributed_irl.config import ConfigError, Crowd, ExperimentConfig, load_config
+from distributed_irl.config import ConfigError, ExperimentConfig, load_config
 from distributed_irl.data.vsp import VspFormatError
+from distributed_irl.registry import CROWDS
 
 
 class CommandError(RuntimeError):
@@ -633,7 +633,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--mode", choices=["local", "cluster"], default="local", help="start a local Ray or join one")
     evaluate.add_argument(
         "--crowd",
-        choices=typing.get_args(Crowd),
+        choices=CROWDS.names(),
         default="replay",
         help="the others replay their tracks (the paper's protocol, default) or step aside for the agent",
     )

@@ -18,6 +18,8 @@ from typing import Any, Literal
 
 import yaml
 
+from distributed_irl.registry import CROWDS, OBJECTIVES, Registry
+
 
 class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
@@ -26,6 +28,10 @@ class ConfigError(ValueError):
 def _check(condition: bool, key: str, message: str) -> None:
     if not condition:
         raise ConfigError(f"{key}: {message}")
+
+
+def _check_registered(registry: Registry, name: str) -> None:
+    _check(name in registry, registry.key, f"must be one of {list(registry.names())}, got {name!r}")
 
 
 @dataclass(frozen=True)
@@ -163,10 +169,6 @@ class RewardConfig:
     """False: the paper's literal -near_weight * d_min (larger when farther); True: -near_weight * (4 r_ped - d_min)."""
 
 
-Crowd = Literal["replay", "social_force"]
-"""How the other pedestrians move: along their recorded tracks only, or stepping aside for the agent too."""
-
-
 @dataclass(frozen=True)
 class SocialForceConfig:
     """The reactive crowd of `env.crowd: social_force`: Helbing & Molnar's (1995) social-force model acting on
@@ -234,10 +236,10 @@ class EnvConfig:
     expert demonstrations always run past collisions, so that they count them."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Hand-crafted reward of the SAC baseline."""
-    crowd: Crowd = "replay"
-    """replay: the other pedestrians follow their recorded tracks and never react (the paper's protocol).
-    social_force: they follow their recorded tracks and step aside for the agent (`social_force`). The expert
-    demonstrations are the recorded tracks either way."""
+    crowd: str = "replay"
+    """The crowd model (`registry.CROWDS`). replay: the other pedestrians follow their recorded tracks and
+    never react (the paper's protocol). social_force: they follow their recorded tracks and step aside for
+    the agent (`social_force`). The expert demonstrations are the recorded tracks either way."""
     social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
     """Parameters of the social-force crowd, with their sources."""
 
@@ -247,6 +249,7 @@ class EnvConfig:
         _check(self.goal_radius_m > 0, "env.goal_radius_m", "must be > 0")
         _check(self.max_steps >= 1, "env.max_steps", "must be >= 1")
         _check(self.pedestrian_diameter_m > 0, "env.pedestrian_diameter_m", "must be > 0")
+        _check_registered(CROWDS, self.crowd)
 
 
 @dataclass(frozen=True)
@@ -422,8 +425,9 @@ class ReplayConfig:
 class TrainConfig:
     """What to train and the schedule of Algorithm 1."""
 
-    algo: Literal["replay_irl", "det_medirl", "sac_handcrafted"] = "replay_irl"
-    """replay_irl: the paper's method; det_medirl: fresh roll-outs per reward step; sac_handcrafted: SAC on Eq. 1-3."""
+    algo: str = "replay_irl"
+    """The objective (`registry.OBJECTIVES`). replay_irl: the paper's method; det_medirl: fresh roll-outs per
+    reward step; sac_handcrafted: SAC on Eq. 1-3."""
     iterations: int = 130_000
     """Budget: env-step iterations (replay_irl, sac_handcrafted) or reward iterations (det_medirl)."""
     warmup_steps: int = 1_000
@@ -448,6 +452,7 @@ class TrainConfig:
     """torch.set_num_threads for the learners (1 keeps actors from fighting over cores)."""
 
     def __post_init__(self) -> None:
+        _check_registered(OBJECTIVES, self.algo)
         _check(self.iterations >= 1, "train.iterations", "must be >= 1")
         _check(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
         _check(self.sac_every >= 1, "train.sac_every", "must be >= 1")

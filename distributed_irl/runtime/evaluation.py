@@ -20,7 +20,7 @@ import pyarrow.compute as pc
 import ray
 from tqdm import tqdm
 
-from distributed_irl.config import Crowd, ExperimentConfig, config_to_dict
+from distributed_irl.config import ExperimentConfig, config_to_dict
 from distributed_irl.eval.evaluate import (
     GROUND_TRUTH,
     Evaluator,
@@ -60,7 +60,7 @@ def evaluate_runs(
     mode: str = "local",
     num_workers: int | None = None,
     progress: bool = True,
-    crowd: Crowd = "replay",
+    crowd: str = "replay",
     skip_evaluated: bool = False,
 ) -> list[dict[str, Any]]:
     """Evaluate each run's policy and the ground truth among `crowd` (replay or social_force, whichever crowd
@@ -84,7 +84,7 @@ def _evaluate(
     mode: str,
     num_workers: int | None,
     progress: bool,
-    crowd: Crowd,
+    crowd: str,
 ) -> list[dict[str, Any]]:
     runs = []
     for run_dir in run_dirs:
@@ -192,7 +192,7 @@ def _evaluate(
     return summaries
 
 
-def _current_summary(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: Crowd) -> dict[str, Any] | None:
+def _current_summary(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: str) -> dict[str, Any] | None:
     """The stored summary of `run_dir` among `crowd` if it was made at the checkpoint asked for and covers
     every scene; None otherwise (not evaluated, evaluated on fewer scenes or at another checkpoint)."""
     path = run_dir / "eval" / "summary.json"
