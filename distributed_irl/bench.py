@@ -154,6 +154,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     from distributed_irl.algos.reward_model import RewardModel
     from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
     from distributed_irl.envs.demos import load_demos
+    from distributed_irl.objectives.replay_irl import ReplayIRL
     from distributed_irl.types import TransitionBatch
 
     torch.set_num_threads(1)
@@ -194,11 +195,12 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
             sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
         sac_rates[precision] = rate(lambda sac=sac: sac.update(batch))
     configured = cfg.sac.precision
-    reward = RewardModel(obs_dim, 2, cfg.irl, seed=cfg.seed)
+    reward = RewardModel(obs_dim, cfg.irl, seed=cfg.seed)
+    objective = ReplayIRL(cfg)
     expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
     agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
     agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
-    reward_rate = rate(lambda: reward.update_replay_irl(expert, agent, sac.policy))
+    reward_rate = rate(lambda: objective.update(reward, expert, agent, sac.policy))
     return {
         "sac_updates_per_s": round(sac_rates[configured], 2),
         "sac_precision": configured,
@@ -226,7 +228,8 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
     import tempfile
 
     from distributed_irl.runs import read_metrics
-    from distributed_irl.runtime.driver import replay_ingest_rate, train_ray
+    from distributed_irl.runtime.driver import train_ray
+    from distributed_irl.runtime.replay_ingest import replay_ingest_rate
 
     rows = []
     with tempfile.TemporaryDirectory() as root:

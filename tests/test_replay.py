@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
+from distributed_irl.replay import EpisodeReplay, RateLimiter, ReplayBuffer, load_replay, save_replay
 from distributed_irl.types import TransitionBatch
 
 
@@ -111,3 +111,20 @@ def test_snapshot_round_trip_is_exact(tmp_path: Path) -> None:
     replay.add(more)
     restored.add(more)
     assert restored._complete_ids == replay._complete_ids
+
+
+@pytest.mark.parametrize("episode_ends", [False, True])
+def test_a_consumer_of_whole_episodes_stops_waiting_only_when_none_can_come(episode_ends: bool) -> None:
+    limits = {
+        "sac": RateLimiter(1.0, 0, 0.0, 0.0),
+        "reward": RateLimiter(1 / 3, 0, 0.0, 0.0, needs_episodes=True),
+    }
+    replay = ReplayBuffer(10, 3, 2, limits, np.random.SeedSequence(0), budget=10)
+    replay.add(chunk([0] * 6, list(range(6)), [False] * 5 + [episode_ends]))
+    assert not replay.stop_waiting("reward") and not replay.stop_waiting("sac")  # more transitions will come
+    replay.add(chunk([1] * 4, list(range(4)), [False] * 4))
+    assert replay.num_inserted == 10  # the budget is in
+    assert replay.stop_waiting("reward") is not episode_ends  # no whole episode, and none will ever come
+    assert not replay.stop_waiting("sac")  # SAC's batches need no whole episode
+    replay.set_draining(True)  # a checkpoint's cut: nobody waits
+    assert replay.stop_waiting("reward") and replay.stop_waiting("sac")

@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 
-from distributed_irl.algos.replay_irl import relabel_rewards
-from distributed_irl.algos.reward_model import RewardModel
+from distributed_irl.algos.reward_model import RewardModel, relabel_rewards
 from distributed_irl.algos.sac import SAC
 from distributed_irl.config import IRLConfig, SACConfig
 from distributed_irl.envs.demos import ExpertDemos
 from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet
+from distributed_irl.objectives import Objective, Relabelling
 from distributed_irl.types import EpisodeBatch, TransitionBatch, Weights
 
 ACTION_DIM = 2
@@ -25,29 +25,23 @@ def _seed(sequence: np.random.SeedSequence) -> int:
 
 
 class SACLearner:
-    """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}).
-
-    With `irl_cfg` None (the hand-crafted baseline) the env's stored rewards are used as they are.
-    With `absorbing` (ReplayIRL with `irl.absorbing`), terminal transitions also get their absorbing state's value;
-    `sac_reward` is ReplayIRL's `irl.sac_reward`.
-    """
+    """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}) as the objective's
+    `relabelling` says; with `relabelling` None (the hand-crafted baseline) the env's stored rewards are used."""
 
     def __init__(
         self,
         obs_dim: int,
         sac_cfg: SACConfig,
-        irl_cfg: IRLConfig | None,
+        irl_cfg: IRLConfig,
         seed: np.random.SeedSequence,
-        absorbing: bool = False,
-        sac_reward: Literal["r", "log_d"] = "r",
+        relabelling: Relabelling | None,
     ) -> None:
         self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
-        with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
-            self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output) if irl_cfg is not None else None
-        if self.reward_net is not None:
-            self.reward_net.requires_grad_(False)
-        self.absorbing = absorbing
-        self.sac_reward = sac_reward
+        self.reward_net: RewardNet | None = None
+        if relabelling is not None:
+            with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
+                self.reward_net = RewardNet(obs_dim, irl_cfg.hidden_sizes, irl_cfg.output).requires_grad_(False)
+        self.relabelling = relabelling
         self.reward_version = -1
 
     @property
@@ -60,11 +54,11 @@ class SACLearner:
             self.reward_version = weights.version
 
     def relabel(self, batch: TransitionBatch) -> TransitionBatch:
-        if self.reward_net is None:
+        if self.reward_net is None or self.relabelling is None:
             return batch
-        terminated = batch.terminated if self.absorbing else None
+        terminated = batch.terminated if self.relabelling.absorbing else None
         rewards = relabel_rewards(
-            self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma, self.sac_reward, batch.collided
+            self.reward_net, batch.next_obs, terminated, self.sac.cfg.gamma, self.relabelling.sac_reward, batch.collided
         )
         return batch._replace(reward=rewards)
 
@@ -91,13 +85,21 @@ class SACLearner:
 
 
 class RewardLearner:
-    """The reward model, the expert demonstrations and a copy of the latest policy (for log pi)."""
+    """The reward model, the objective that updates it, the expert demonstrations and a copy of the latest
+    policy (for log pi)."""
 
     def __init__(
-        self, obs_dim: int, sac_cfg: SACConfig, irl_cfg: IRLConfig, demos: ExpertDemos, seed: np.random.SeedSequence
+        self,
+        obs_dim: int,
+        sac_cfg: SACConfig,
+        irl_cfg: IRLConfig,
+        demos: ExpertDemos,
+        seed: np.random.SeedSequence,
+        objective: Objective,
     ) -> None:
         model_seq, expert_seq = seed.spawn(2)
-        self.model = RewardModel(obs_dim, ACTION_DIM, irl_cfg, seed=_seed(model_seq))
+        self.model = RewardModel(obs_dim, irl_cfg, seed=_seed(model_seq))
+        self.objective = objective
         self.demos = demos
         self.irl_cfg = irl_cfg
         self.expert_rng = np.random.default_rng(expert_seq)
@@ -121,12 +123,9 @@ class RewardLearner:
         return self.demos.sample_episodes(self.irl_cfg.num_expert_episodes, self.expert_rng)
 
     def update(self, agent: EpisodeBatch) -> dict[str, float]:
-        """One ReplayIRL step: n_E expert episodes against n_B replay episodes, log pi from the latest policy."""
-        return self.model.update_replay_irl(self._expert(), agent, self.policy)
-
-    def update_det_medirl(self, agent: EpisodeBatch) -> dict[str, float]:
-        """One det-MEDIRL step against freshly rolled-out episodes."""
-        return self.model.update_det_medirl(self._expert(), agent)
+        """One step of the objective: n_E expert episodes against the agent's (replay episodes or fresh
+        roll-outs, as its `reward_data` says), with the latest policy."""
+        return self.objective.update(self.model, self._expert(), agent, self.policy)
 
     def weights(self) -> Weights:
         return Weights(self.model.num_updates, numpy_state_dict(self.model.net))

@@ -1,24 +1,89 @@
-"""The learned reward R_theta(s) with its optimiser: relabelling and the two IRL update rules."""
+"""The learned reward R_theta(s) with its optimiser, and what every IRL objective shares: the reward of
+distinct states, one optimiser step, relabelling SAC's batches, absorbing states, feature matching.
+
+Each objective's loss and update live with it (`distributed_irl/objectives/`).
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
-from distributed_irl.algos.replay_irl import (
-    absorbing_states,
-    det_medirl_loss,
-    expert_log_density,
-    feature_rmse,
-    replay_irl_loss,
-    unique_rows,
-)
 from distributed_irl.config import IRLConfig
-from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet
 from distributed_irl.types import EpisodeBatch
+
+
+def absorbing_states(obs_dim: int) -> torch.Tensor:
+    """(2, F) the absorbing states (Kostrikov et al. 2019, DAC) that follow a goal (all-zero features) and a
+    collision that ended the episode (all ones; env.end_on_collision).
+
+    Every real risk-feature vector has exactly one 1 in each one-hot block, so neither vector is a state
+    the env can produce, and they need no extra input dimension.
+    """
+    return torch.stack([torch.zeros(obs_dim), torch.ones(obs_dim)])
+
+
+def relabel_rewards(
+    reward_net: torch.nn.Module,
+    next_obs: np.ndarray | torch.Tensor,
+    terminated: np.ndarray | torch.Tensor | None = None,
+    gamma: float = 0.0,
+    sac_reward: Literal["r", "log_d"] = "r",
+    collided: np.ndarray | torch.Tensor | None = None,
+) -> np.ndarray:
+    """(B,) float32 rewards r_t = R_theta(s_{t+1}) with the current weights (no gradient).
+
+    With `sac_reward="log_d"`, r_t = log sigmoid(R_theta(s_{t+1})) instead (`irl.sac_reward`).
+    With `terminated` given (absorbing states on), a terminal transition also gets
+    gamma / (1 - gamma) * r(absorbing): the discounted value of staying in its absorbing state for
+    ever (the collision's where `collided` is set, else the goal's), so that the TD target, which does
+    not bootstrap past the end, still sees it.
+    """
+    with torch.no_grad():
+        obs = torch.tensor(next_obs, dtype=torch.float32)  # a copy: Ray's arrays are read-only
+        if terminated is not None:  # one forward pass for the batch and the absorbing states (rows at the end)
+            obs = torch.cat([obs, absorbing_states(obs.shape[1])])
+        rewards = reward_net(obs)
+        if sac_reward == "log_d":
+            rewards = torch.nn.functional.logsigmoid(rewards)
+        if terminated is None:
+            return rewards.numpy()
+        done = torch.tensor(terminated, dtype=torch.bool)  # copies, as above
+        kind = torch.zeros_like(done) if collided is None else torch.tensor(collided, dtype=torch.bool)
+        absorbing = rewards[-2:][kind.long()]
+        return (rewards[:-2] + done.to(rewards.dtype) * (gamma / (1.0 - gamma)) * absorbing).numpy()
+
+
+def unique_rows(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of `obs` and, per row, the index of its distinct row (exact).
+
+    Episodes of the binary risk features repeat few distinct states (16 expert episodes of 8k
+    steps hold about 650), so nets evaluated on the distinct rows cost a fraction of the full
+    batch. Binary rows are compared as packed bits, others byte for byte.
+
+    Returns:
+        states: (U, F) float32 distinct rows; inverse: (M,) int64 with obs[i] == states[inverse[i]].
+    """
+    obs = np.ascontiguousarray(obs, dtype=np.float32)
+    binary = obs.astype(bool)
+    keys = np.packbits(binary, axis=1) if np.array_equal(obs, binary) else obs.view(np.uint8).reshape(len(obs), -1)
+    keys = np.ascontiguousarray(keys)
+    _, first, inverse = np.unique(
+        keys.view(np.dtype((np.void, keys.shape[1]))).ravel(), return_index=True, return_inverse=True
+    )
+    return obs[first], inverse.astype(np.int64).ravel()
+
+
+def discount_weights(step: torch.Tensor, gamma: float) -> torch.Tensor:
+    return torch.pow(torch.as_tensor(gamma, dtype=torch.float32), step.to(torch.float32))
+
+
+def feature_rmse(expert_obs: torch.Tensor, agent_obs: torch.Tensor) -> float:
+    """RMSE between the mean expert and the mean agent feature vector (the paper's feature-matching figure)."""
+    return float(torch.sqrt(torch.mean((expert_obs.mean(dim=0) - agent_obs.mean(dim=0)) ** 2)))
 
 
 def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
@@ -41,18 +106,18 @@ def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
 class RewardModel:
     """State-only reward net, AdamW and ExponentialLR (stepped after every update)."""
 
-    def __init__(self, obs_dim: int, action_dim: int, cfg: IRLConfig, seed: int) -> None:
+    def __init__(self, obs_dim: int, cfg: IRLConfig, seed: int) -> None:
         self.cfg = cfg
         with torch.random.fork_rng():
             torch.manual_seed(seed)
             self.net = RewardNet(obs_dim, cfg.hidden_sizes, cfg.output)
         self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=cfg.lr_decay)
-        self.log_expert_density = 0.0 if cfg.density == "none" else expert_log_density(cfg.sigma_t, action_dim)
         self.obs_dim = obs_dim
         self.num_updates = 0
 
-    def _step(self, loss: torch.Tensor) -> float:
+    def step(self, loss: torch.Tensor) -> float:
+        """One optimiser step down `loss`, then the learning-rate decay; returns the new learning rate."""
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -60,7 +125,7 @@ class RewardModel:
         self.num_updates += 1
         return float(self.scheduler.get_last_lr()[0])
 
-    def _rewards(
+    def rewards(
         self, expert: EpisodeBatch, agent: EpisodeBatch
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """R_theta on every expert and agent step, computed once per distinct state (exact, much cheaper).
@@ -73,48 +138,6 @@ class RewardModel:
         index = torch.as_tensor(inverse)
         split = len(expert.obs)
         return rewards[index[:split]], rewards[index[split:]], states_t, index[split:]
-
-    def update_replay_irl(
-        self, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
-    ) -> dict[str, float]:
-        """One ReplayIRL step on n_E expert and n_B replay episodes (numpy batches)."""
-        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
-        expert_reward, agent_reward, states, agent_index = self._rewards(expert, agent)
-        with torch.no_grad():
-            current_log_prob = policy.log_prob(states, agent_t.action, obs_index=agent_index)
-        density = {
-            "current": current_log_prob,
-            "behaviour": agent_t.behaviour_log_prob,
-            "none": torch.zeros_like(current_log_prob),
-        }[self.cfg.density]
-        absorbing = self.net(absorbing_states(self.obs_dim)) if self.cfg.absorbing else None
-        loss, metrics = replay_irl_loss(
-            expert_reward,
-            expert_t,
-            agent_reward,
-            agent_t,
-            density,
-            self.log_expert_density,
-            self.cfg.gamma,
-            self.cfg.discount,
-            absorbing,
-        )
-        metrics["reward_lr"] = self._step(loss)
-        metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
-        # log pi of the replayed actions under the current policy and under the one that chose them:
-        # their gap is how far the replay is off-policy.
-        metrics["agent_log_prob_mean"] = float(current_log_prob.mean())
-        metrics["agent_behaviour_log_prob_mean"] = float(agent_t.behaviour_log_prob.mean())
-        return metrics
-
-    def update_det_medirl(self, expert: EpisodeBatch, agent: EpisodeBatch) -> dict[str, float]:
-        """One det-MEDIRL batch gradient step on expert and freshly rolled-out episodes."""
-        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
-        expert_reward, agent_reward, _, _ = self._rewards(expert, agent)
-        loss, metrics = det_medirl_loss(expert_reward, expert_t, agent_reward, agent_t, self.cfg.gamma)
-        metrics["reward_lr"] = self._step(loss)
-        metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)
-        return metrics
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -17,12 +17,14 @@ all three from the last checkpoint (replay snapshot included). A killed driver i
 
 from __future__ import annotations
 
+import enum
 import json
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import ray
@@ -30,29 +32,54 @@ from ray.exceptions import ActorUnavailableError, RayActorError, RayTaskError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
-from distributed_irl.actors.replay import ReplayBuffer
+from distributed_irl.actors.builder import Builder
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.runs import (
-    MetricsLogger,
-    latest_checkpoint,
-    load_checkpoint,
-    save_checkpoint,
-)
-from distributed_irl.runtime.loop import MetricsWindow, env_step_budget
-from distributed_irl.runtime.placement import _bundle_placements, connect
+from distributed_irl.registry import plugins
+from distributed_irl.replay import ReplayBuffer
+from distributed_irl.runs import MetricsLogger, latest_checkpoint, load_checkpoint, save_checkpoint
+from distributed_irl.runtime.placement import _bundle_placements, connect, start_actor
+from distributed_irl.runtime.progress import Counters, MetricsWindow, Progress, checkpoint_state
 from distributed_irl.runtime.ray_actors import _RewardLearner, _RolloutWorker, _SACLearner
-from distributed_irl.runtime.serial import (
-    finished_line,
-    replay_kwargs,
-    run_seeds,
-    start_run,
-    worker_kwargs,
-)
-from distributed_irl.types import TransitionBatch, Weights
+from distributed_irl.runtime.serial import finished_line, start_run
+from distributed_irl.types import Weights
 
 _WAIT_S = 0.05
 _MAX_REBUILDS = 3
 _MAX_RESTART_S = 300
+
+
+class Call(enum.Enum):
+    """What a call in flight is: a worker's chunk, roll-outs or ping, or a learner's updates."""
+
+    CHUNK = "chunk"
+    ROLLOUT = "rollout"
+    PING = "ping"
+    SAC = "sac"
+    REWARD = "reward"
+
+
+WORKER_CALLS = (Call.CHUNK, Call.ROLLOUT, Call.PING)
+
+
+@dataclass
+class WorkerSlot:
+    """The driver's knowledge of one rollout worker."""
+
+    handle: Any
+    sent_version: int = -1
+    """Policy version last sent to it."""
+    used_version: int = -1
+    """Policy version its last chunk was collected with."""
+    process: str | None = None
+    """Process of its last chunk (None: unknown, or its death was already counted)."""
+    failures: int = 0
+    """Deaths since its last chunk."""
+    restarting: int = 0
+    """Calls that failed since it last answered (each waits a second; `_MAX_RESTART_S` is too many)."""
+    answered: bool = True
+    """Whether its process answered since its last failure. A failed call to such a process is a death;
+    after one, the worker is asked for its process id until the restarted one answers, and only then
+    given chunks again, so a restarted process that dies at once is a death too."""
 
 
 class RayTrainer:
@@ -63,78 +90,83 @@ class RayTrainer:
         self.run_dir = run_dir
         self.progress = progress
         rt = cfg.runtime
-        self.irl = cfg.train.algo != "sac_handcrafted"
-        seeds = run_seeds(cfg)
+        self.build = Builder(cfg)
+        self.schedule = self.build.schedule
+        self.reward_data = self.build.objective.reward_data
+        self.plugins = plugins(cfg.train.algo, cfg.env.crowd)
         self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
-        worker_cls = ray.remote(_RolloutWorker)
         self.workers = [
-            worker_cls.options(
-                num_cpus=rt.worker_cpus, max_restarts=rt.max_worker_restarts, max_task_retries=0, **self.placements[i]
-            ).remote(**worker_kwargs(cfg, seeds, i, rt.num_rollout_workers))
-            for i in range(rt.num_rollout_workers)
+            WorkerSlot(
+                start_actor(
+                    _RolloutWorker,
+                    {
+                        "num_cpus": rt.worker_cpus,
+                        "max_restarts": rt.max_worker_restarts,
+                        "max_task_retries": 0,
+                        **where,
+                    },
+                    self.plugins,
+                    **self.build.worker_kwargs(i, rt.num_rollout_workers),
+                )
+            )
+            for i, where in enumerate(self.placements[: rt.num_rollout_workers])
         ]
         self._start_stateful_actors()
-        self.budget = env_step_budget(cfg.train)
-        train = cfg.train
-        self.target_sac = max(0, (self.budget - train.warmup_steps) // train.sac_every)
-        if train.algo == "replay_irl":
-            self.target_reward = max(0, (self.budget - train.warmup_steps) // train.reward_every)
-        elif train.algo == "det_medirl":
-            self.target_reward = train.iterations
-        else:
-            self.target_reward = 0
-        self.inserted = 0
-        """Transitions in the replay: the largest count a receipt reported (receipts may come out of order)."""
+        self.counters = Counters()
         self.replay_open = True
         """Whether the replay took more chunks at the last receipt; asked afresh when no chunk is in flight."""
-        self.rollout_steps = 0
-        self.sac_updates = 0
-        self.reward_updates = 0
-        self.elapsed_s = 0.0
         self.worker_restarts = 0
         self.actor_rebuilds = 0
-        self.sent_versions = [-1] * len(self.workers)
-        """Policy version last sent to each worker."""
-        self.used_versions = [-1] * len(self.workers)
-        self.worker_processes: list[str | None] = [None] * len(self.workers)
-        """Process of each worker's last chunk (None: unknown, or its death was already counted)."""
-        """Policy version each worker's last chunk was collected with."""
         self.window = MetricsWindow()
+        self.pending: dict[Any, tuple[Call, int]] = {}
+        """The calls in flight: what each is, and the worker it went to (for a learner, the updates it asks)."""
+        self.draining = False
+        self.reward_starved = False
+        """A reward call answered short outside a checkpoint's cut: the budget is in and no episode completed,
+        so no reward update can ever be made (a serial run ends with none too)."""
+        self.sac_launched = self.reward_launched = 0
+        """Updates asked of the learners (made, or in flight)."""
+        self.chunk_size = rt.chunk_steps * cfg.train.num_envs
 
     def _start_stateful_actors(self) -> None:
         rt = self.cfg.runtime
         # The replay lives on the driver's node, so its snapshots land in the run directory.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        kwargs = replay_kwargs(self.cfg, run_seeds(self.cfg), error_buffer=rt.error_buffer)
-        self.replay = ray.remote(ReplayBuffer).options(num_cpus=0, scheduling_strategy=here).remote(**kwargs)
-        placements = self.placements[rt.num_rollout_workers :]  # SAC, then reward
-        self.sac = ray.remote(_SACLearner).options(num_cpus=rt.sac_cpus, **placements[0]).remote(self.cfg, self.replay)
-        self.reward = (
-            ray.remote(_RewardLearner).options(num_cpus=rt.reward_cpus, **placements[1]).remote(self.cfg, self.replay)
-            if self.irl
-            else None
-        )
+        kwargs = self.build.replay_kwargs(error_buffer=rt.error_buffer)
+        self.replay = start_actor(ReplayBuffer, {"num_cpus": 0, "scheduling_strategy": here}, **kwargs)
+        sac_at, reward_at = [*self.placements[rt.num_rollout_workers :], {}][:2]  # SAC, then reward (if any)
+        args = (self.cfg, self.replay, self.plugins)
+        self.sac = start_actor(_SACLearner, {"num_cpus": rt.sac_cpus, **sac_at}, *args)
+        self.reward = None
+        if self.build.objective.learns_reward:
+            self.reward = start_actor(_RewardLearner, {"num_cpus": rt.reward_cpus, **reward_at}, *args)
+        self._publish()
+
+    def _publish(self) -> None:
+        """Fetch the learners' current weights: what the next calls hand out."""
         self.policy_ref = ray.get(self.sac.publish.remote())
-        self.policy_version = ray.get(self.policy_ref).version
+        self.policy_version = cast(Weights, ray.get(self.policy_ref)).version
         self.reward_ref = ray.get(self.reward.publish.remote()) if self.reward is not None else None
 
     # ------------------------------------------------------------------ counters, logs, events
 
     @property
     def iteration(self) -> int:
-        train = self.cfg.train
-        return self.reward_updates if train.algo == "det_medirl" else self.inserted // train.num_envs
+        return self.schedule.iteration(self.counters.inserted, self.counters.reward_updates)
 
     @property
     def env_steps(self) -> int:
-        return self.inserted + self.rollout_steps
+        return self.counters.env_steps
 
     def done(self) -> bool:
+        """The budget is in and the learners made every update it pays for (or, for a reward learner that
+        needs whole episodes when none completed, every update it ever can)."""
+        c, schedule = self.counters, self.schedule
         return (
-            self.inserted >= self.budget
-            and self.sac_updates >= self.target_sac
-            and self.reward_updates >= self.target_reward
+            c.inserted >= schedule.env_step_budget
+            and c.sac_updates >= schedule.sac_updates
+            and (c.reward_updates >= schedule.reward_updates or self.reward_starved)
         )
 
     def event(self, kind: str, quiet: bool = False, **details: Any) -> None:
@@ -145,36 +177,31 @@ class RayTrainer:
         if not quiet:
             tqdm.write(f"[distributed-irl] {kind}: {details}")
 
-    def counters(self, rates: dict[str, float]) -> dict[str, Any]:
-        lag = [self.policy_version - v for v in self.used_versions if v >= 0]
+    def weight_lag(self) -> float | None:
+        """How many SAC updates behind the latest policy the workers' last chunks were, on average."""
+        lag = [self.policy_version - w.used_version for w in self.workers if w.used_version >= 0]
+        return float(np.mean(lag)) if lag else None
+
+    def placement(self) -> dict[str, Any]:
+        """The node of each actor (the first 8 hex digits of its id): where the workers and learners run."""
+        actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
+        handles = [w.handle for w in self.workers] + list(actors.values())
+        short = [node[:8] for node in ray.get([h.node_id.remote() for h in handles])]
+        here = str(ray.get_runtime_context().get_node_id())[:8]
         return {
-            "iteration": self.iteration,
-            "env_steps": self.env_steps,
-            "sac_updates": self.sac_updates,
-            "reward_updates": self.reward_updates,
-            **rates,
-            "wall_time_s": round(self.elapsed_s, 3),
-            "weight_lag": float(np.mean(lag)) if lag else None,
-            "worker_restarts": self.worker_restarts,
+            "driver": here,
+            "replay": here,  # pinned to the driver's node (its snapshots go to the run directory)
+            "workers": short[: len(self.workers)],
+            **dict(zip(actors, short[len(self.workers) :])),
         }
 
     # ------------------------------------------------------------------ checkpoints
 
     def state_dict(self) -> dict[str, Any]:
         ray.get(self.sac.settle.remote())
-        states = ray.get([self.sac.state_dict.remote(), self.replay.state_dict.remote()])
-        return {
-            "iteration": self.iteration,
-            "inserted": self.inserted,
-            "rollout_steps": self.rollout_steps,
-            "env_steps": self.env_steps,
-            "elapsed_s": self.elapsed_s,
-            "episodes": self.window.state_dict(),
-            "sac": states[0],
-            "reward": ray.get(self.reward.state_dict.remote()) if self.reward is not None else None,
-            "replay": states[1],
-            "workers": [],
-        }
+        sac, replay = ray.get([self.sac.state_dict.remote(), self.replay.state_dict.remote()])
+        reward = ray.get(self.reward.state_dict.remote()) if self.reward is not None else None
+        return checkpoint_state(self.counters, self.schedule, self.window, sac, reward, replay, [])
 
     def checkpoint(self) -> Path:
         """A consistent cut: called only with no learner or worker call in flight."""
@@ -183,9 +210,7 @@ class RayTrainer:
         )
 
     def load_state_dict(self, state: dict[str, Any], replay_path: Path | None) -> None:
-        self.inserted = int(state["inserted"])
-        self.rollout_steps = int(state["rollout_steps"])
-        self.elapsed_s = float(state["elapsed_s"])
+        self.counters = Counters.from_state(state)
         self.window.load_state_dict(state["episodes"])
         calls = [
             self.sac.load_state_dict.remote(state["sac"]),
@@ -194,12 +219,7 @@ class RayTrainer:
         if self.reward is not None:
             calls.append(self.reward.load_state_dict.remote(state["reward"]))
         ray.get(calls)
-        self.sac_updates = int(state["sac"]["num_updates"])
-        self.reward_updates = int(state["reward"]["num_updates"]) if state["reward"] is not None else 0
-        self.policy_ref = ray.get(self.sac.publish.remote())
-        self.policy_version = ray.get(self.policy_ref).version
-        if self.reward is not None:
-            self.reward_ref = ray.get(self.reward.publish.remote())
+        self._publish()
 
     def rebuild_from_checkpoint(self, reason: str) -> None:
         """A learner or the replay died: start all three afresh from the last checkpoint (or from scratch)."""
@@ -215,8 +235,9 @@ class RayTrainer:
             state, replay_path = load_checkpoint(folder)
             self.load_state_dict(state, replay_path)
         else:
-            self.inserted = self.rollout_steps = self.sac_updates = self.reward_updates = 0
-        self.sent_versions = [-1] * len(self.workers)  # the policy went back to the checkpoint's
+            self.counters = Counters(elapsed_s=self.counters.elapsed_s)
+        for worker in self.workers:
+            worker.sent_version = -1  # the policy went back to the checkpoint's
         self.actor_rebuilds += 1
         self.event(
             "learners_restored",
@@ -227,298 +248,231 @@ class RayTrainer:
 
     # ------------------------------------------------------------------ the loop
 
-    def placement(self) -> dict[str, Any]:
-        """The node of each actor (the first 8 hex digits of its id): where the workers and learners run."""
-        actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
-        nodes = ray.get([w.node_id.remote() for w in self.workers] + [a.node_id.remote() for a in actors.values()])
-        short = [node[:8] for node in nodes]
-        here = str(ray.get_runtime_context().get_node_id())[:8]
-        return {
-            "driver": here,
-            "replay": here,  # pinned to the driver's node (its snapshots go to the run directory)
-            "workers": short[: len(self.workers)],
-            **dict(zip(actors, short[len(self.workers) :])),
-        }
+    def in_flight(self, kind: Call) -> int:
+        return sum(1 for k, _ in self.pending.values() if k is kind)
+
+    def launch_workers(self) -> None:
+        """Send each idle worker a chunk while the budget and the replay's rate limits have room for it (a
+        worker whose process died is pinged until it answers); a roll-out objective's roll-outs go alone."""
+        if self.reward_data == "rollouts" and self.in_flight(Call.ROLLOUT):
+            return
+        busy = {i for kind, i in self.pending.values() if kind in WORKER_CALLS}
+        room = self.schedule.env_step_budget - self.counters.inserted - self.chunk_size * self.in_flight(Call.CHUNK)
+        if room <= 0:
+            return
+        if not self.in_flight(Call.CHUNK):  # no receipt is coming to say when the replay reopens
+            self.replay_open = ray.get(self.replay.can_insert.remote())
+        if not self.replay_open:
+            return
+        rt, warmup = self.cfg.runtime, self.cfg.train.warmup_steps
+        for i, worker in enumerate(self.workers):
+            if i in busy or room <= 0:
+                continue
+            if not worker.answered:
+                self.pending[worker.handle.process.remote()] = (Call.PING, i)
+                continue
+            weights = self.policy_ref if worker.sent_version < self.policy_version else None
+            random = self.counters.inserted + self.chunk_size * self.in_flight(Call.CHUNK) < warmup
+            chunk = worker.handle.collect_into.remote(self.replay, rt.chunk_steps, random, weights)
+            self.pending[chunk] = (Call.CHUNK, i)
+            worker.sent_version = self.policy_version
+            room -= self.chunk_size
+
+    def launch_learners(self) -> None:
+        """Keep one call in flight on each learner until the schedule's update targets are asked for."""
+        rt, schedule = self.cfg.runtime, self.schedule
+        if not self.in_flight(Call.SAC) and self.sac_launched < schedule.sac_updates:
+            count = min(rt.sac_updates_per_call, schedule.sac_updates - self.sac_launched)
+            self.pending[self.sac.train.remote(count, self.reward_ref)] = (Call.SAC, count)
+            self.sac_launched += count
+        if self.reward is None or self.in_flight(Call.REWARD) or self.reward_launched >= schedule.reward_updates:
+            return
+        if self.reward_starved:
+            return
+        if self.reward_data == "replay":
+            count = min(rt.reward_updates_per_call, schedule.reward_updates - self.reward_launched)
+            self.pending[self.reward.train.remote(count, self.policy_ref)] = (Call.REWARD, count)
+            self.reward_launched += count
+        elif not self.in_flight(Call.ROLLOUT) and ray.get(self.replay.take_turn.remote("reward")):
+            # Fresh deterministic roll-outs with the latest policy, then one reward step on them.
+            num_episodes = self.cfg.irl.num_agent_episodes
+            rollouts = self.workers[0].handle.rollout_episodes.remote(num_episodes, self.policy_ref)
+            self.pending[rollouts] = (Call.ROLLOUT, 0)
+            self.pending[self.reward.train_on_rollouts.remote(rollouts)] = (Call.REWARD, 1)
+            self.reward_launched += 1
+
+    def on_result(self, ref: Any) -> None:
+        """Take one finished call's result, or its actor's death."""
+        kind, index = self.pending.pop(ref)
+        try:
+            result = ray.get(ref)
+        except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
+            self.on_death(kind, index, exc)
+            return
+        if kind in WORKER_CALLS:
+            self.on_worker_answer(kind, index, result)
+        else:
+            self.on_learner_result(kind, index, result)
+
+    def on_worker_answer(self, kind: Call, index: int, result: Any) -> None:
+        worker = self.workers[index]
+        if kind is not Call.PING:  # a chunk, not an answer, ends a streak of deaths
+            worker.failures = 0
+        worker.restarting = 0
+        worker.answered = True
+        if kind is Call.PING:
+            worker.process = result  # the restarted process: its receipts are no new restart
+        elif kind is Call.CHUNK:
+            self.on_chunk(worker, index, result)
+        else:
+            self.counters.rollout_steps += result.num_env_steps
+
+    def on_chunk(self, worker: WorkerSlot, index: int, receipt: Any) -> None:
+        # Receipts may come out of order: the largest count is the replay's.
+        self.counters.inserted = max(self.counters.inserted, receipt.insert.num_inserted)
+        self.replay_open = receipt.insert.can_insert
+        self.window.add_episodes(receipt.episodes)
+        before, worker.process = worker.process, receipt.process
+        if before is not None and receipt.process != before:
+            # Ray restarted the worker between two calls: no call failed, yet its process is new.
+            self.worker_restarts += 1
+            self.event("worker_restarted", worker=index, error="restarted between calls")
+        if receipt.policy_version < 0 <= worker.sent_version:
+            worker.sent_version = -1  # weights were sent, yet the chunk knows none: send them again
+        worker.used_version = receipt.policy_version
+
+    def on_learner_result(self, kind: Call, asked: int, result: Any) -> None:
+        metrics, weights_ref = result
+        if kind is Call.SAC:
+            self.policy_ref = weights_ref
+            self.counters.sac_updates += len(metrics)
+            self.policy_version = self.counters.sac_updates
+        else:
+            self.reward_ref = weights_ref
+            self.counters.reward_updates += len(metrics)
+            self.reward_starved = self.reward_starved or (len(metrics) < asked and not self.draining)
+        for m in metrics:
+            self.window.record(m)
+
+    def on_death(self, kind: Call, index: int, exc: RayActorError) -> None:
+        """A call failed because its process died: a worker is restarted by Ray; anything else is rebuilt."""
+        if kind is Call.CHUNK and isinstance(exc, RayTaskError):
+            # The worker lives: its write into the replay failed because the replay died.
+            self.rebuild(f"replay actor died under a worker's write: {type(exc).__name__}")
+        elif kind in WORKER_CALLS:
+            self.on_worker_death(kind, index, exc)
+        else:
+            self.rebuild(f"{kind.value} actor died: {type(exc).__name__}")
+
+    def on_worker_death(self, kind: Call, index: int, exc: RayActorError) -> None:
+        worker = self.workers[index]
+        gone = kind is Call.PING and not isinstance(exc, ActorUnavailableError)  # no restart left
+        if worker.restarting > _MAX_RESTART_S or gone:
+            raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
+        if kind is not Call.PING and worker.answered:
+            worker.answered = False
+            self.worker_restarts += 1
+            worker.failures += 1
+            if worker.failures > self.cfg.runtime.max_worker_restarts + 1:
+                raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
+            lost = self.chunk_size if kind is Call.CHUNK else 0  # the chunk it was collecting
+            self.event("worker_restarted", worker=index, error=type(exc).__name__, lost_transitions=lost)
+        worker.restarting += 1
+        worker.sent_version = -1  # the restarted worker needs the weights again
+        worker.process = None  # counted: its next process is no new death
+        time.sleep(1.0)  # give Ray the moment it needs to bring the process back
+        if kind is Call.ROLLOUT:
+            self.rebuild(f"roll-out worker {index} died during the reward update's roll-outs")
+
+    def drain(self) -> None:
+        """Finish the calls in flight and launch none: a cut within one learner call and one chunk per worker.
+
+        The replay is told it is draining, so a learner that its rate limit holds back returns at once
+        with the updates it made, instead of waiting for chunks that come only after the cut (the
+        reward learner waiting for its first episode while the writers wait for SAC would never end).
+        """
+        self.draining = True
+        ray.get(self.replay.set_draining.remote(True))
+        while self.pending:
+            for ref in ray.wait(list(self.pending), num_returns=1)[0]:
+                if ref in self.pending:
+                    self.on_result(ref)
+        ray.get(self.replay.set_draining.remote(False))  # the replay a rebuild made is not draining anyway
+        self.draining = False
+        self.relaunch_from_counters()
+
+    def relaunch_from_counters(self) -> None:
+        """Updates not made (a cut call, a rebuild) are asked for again."""
+        self.sac_launched, self.reward_launched = self.counters.sac_updates, self.counters.reward_updates
+
+    def rebuild(self, reason: str) -> None:
+        """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there."""
+        for ref in list(self.pending):
+            self.pending.pop(ref)
+            try:
+                ray.get(ref, timeout=30)
+            except Exception:  # noqa: BLE001 - the calls of a dead actor fail; they are rebuilt anyway
+                pass
+        self.draining = self.reward_starved = False  # the rebuilt actors start from the checkpoint's counts
+        self.rebuild_from_checkpoint(reason)
+        self.relaunch_from_counters()
+
+    def step(self) -> None:
+        """Launch what the schedule allows, then take the results that arrive within a second."""
+        try:
+            self.launch_learners()
+            self.launch_workers()
+        except RayActorError as exc:  # the replay, asked directly whether it takes chunks, has died
+            self.rebuild(f"replay actor died: {type(exc).__name__}")
+            return
+        if not self.pending:
+            time.sleep(_WAIT_S)
+            return
+        ready, _ = ray.wait(list(self.pending), num_returns=1, timeout=1.0)
+        for ref in ready:
+            if ref in self.pending:  # a rebuild may have dropped it
+                self.on_result(ref)
+
+    def cut_checkpoint(self, due: int) -> None:
+        """Drain, then checkpoint; an actor that dies meanwhile is rebuilt from the previous checkpoint."""
+        try:
+            cut = time.perf_counter()
+            self.drain()
+            folder = self.checkpoint()
+            drain_s = round(time.perf_counter() - cut, 3)
+            self.event("checkpoint", due=due, folder=folder.name, drain_s=drain_s, quiet=True)
+        except RayActorError as exc:  # the replay, asked directly while draining, or an actor in its snapshot
+            self.rebuild(f"an actor died during a checkpoint: {type(exc).__name__}")
 
     def run(self, logger: MetricsLogger) -> dict[str, Any]:
-        cfg, rt, train = self.cfg, self.cfg.runtime, self.cfg.train
+        """Train to the budget: schedule the actors, log every `log_every`, checkpoint every `checkpoint_every`."""
+        train = self.cfg.train
         self.event("actors_placed", **self.placement())
-        total = train.iterations
-        bar = tqdm(
-            total=total,
-            initial=min(self.iteration, total),
-            desc=f"{train.algo} (ray)",
-            unit="it",
-            disable=not self.progress,
-            mininterval=1.0,
-        )
-        pending: dict[Any, tuple[str, int]] = {}
-        sac_launched, reward_launched = self.sac_updates, self.reward_updates  # a resumed run starts from its counters
-        failures = [0] * len(self.workers)
-        restarting = [0] * len(self.workers)
-        """Calls that failed since the worker last answered (each waits a second; `_MAX_RESTART_S` is too many)."""
-        answered = [True] * len(self.workers)
-        """Whether the worker's process answered since its last failure. A failed call to such a process is a
-        death; after one, the worker is asked for its process id until the restarted one answers, and only
-        then given chunks again, so a restarted process that dies at once is a death too."""
-        chunk_size = rt.chunk_steps * train.num_envs
-        next_log = (self.iteration // train.log_every + 1) * train.log_every
-        next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
-        mark = {
-            "time": time.perf_counter(),
-            "iteration": self.iteration,
-            "env": self.env_steps,
-            "sac": self.sac_updates,
-            "reward": self.reward_updates,
-        }
+        progress = Progress(train, f"{train.algo} (ray)", self.counters, self.schedule, self.progress)
+        self.relaunch_from_counters()  # a resumed run starts from its counters
         line: dict[str, Any] = {}
         last = time.perf_counter()
-
-        def in_flight(kind: str) -> int:
-            return sum(1 for k, _ in pending.values() if k == kind)
-
-        def launch_workers() -> None:
-            if train.algo == "det_medirl" and in_flight("rollout"):
-                return
-            busy = {i for k, i in pending.values() if k in ("chunk", "rollout", "ping")}
-            room = self.budget - self.inserted - chunk_size * in_flight("chunk")
-            if room <= 0:
-                return
-            if not in_flight("chunk"):  # no receipt is coming to say when the replay reopens
-                self.replay_open = ray.get(self.replay.can_insert.remote())
-            if not self.replay_open:
-                return
-            for i, worker in enumerate(self.workers):
-                if i in busy or room <= 0:
-                    continue
-                if not answered[i]:
-                    pending[worker.process.remote()] = ("ping", i)
-                    continue
-                weights = self.policy_ref if self.sent_versions[i] < self.policy_version else None
-                random = self.inserted + chunk_size * in_flight("chunk") < train.warmup_steps
-                pending[worker.collect_into.remote(self.replay, rt.chunk_steps, random, weights)] = ("chunk", i)
-                self.sent_versions[i] = self.policy_version
-                room -= chunk_size
-
-        def launch_learners() -> None:
-            nonlocal sac_launched, reward_launched
-            if not in_flight("sac") and sac_launched < self.target_sac:
-                count = min(rt.sac_updates_per_call, self.target_sac - sac_launched)
-                pending[self.sac.train.remote(count, self.reward_ref)] = ("sac", 0)
-                sac_launched += count
-            if self.reward is None or in_flight("reward") or reward_launched >= self.target_reward:
-                return
-            if train.algo == "replay_irl":
-                count = min(rt.reward_updates_per_call, self.target_reward - reward_launched)
-                pending[self.reward.train.remote(count, self.policy_ref)] = ("reward", 0)
-                reward_launched += count
-            elif not in_flight("rollout") and ray.get(self.replay.take_turn.remote("reward")):
-                # det-MEDIRL: fresh deterministic roll-outs with the latest policy, then one reward step.
-                rollouts = self.workers[0].rollout_episodes.remote(cfg.irl.num_agent_episodes, self.policy_ref)
-                pending[rollouts] = ("rollout", 0)
-                pending[self.reward.train_det_medirl.remote(rollouts)] = ("reward", 0)
-                reward_launched += 1
-
-        def drain() -> None:
-            """Finish the calls in flight and launch none: a cut within one learner call and one chunk per worker.
-
-            The replay is told it is draining, so a learner that its rate limit holds back returns at once
-            with the updates it made, instead of waiting for chunks that come only after the cut (the
-            reward learner waiting for its first episode while the writers wait for SAC would never end).
-            """
-            nonlocal sac_launched, reward_launched
-            ray.get(self.replay.set_draining.remote(True))
-            while pending:
-                for ref in ray.wait(list(pending), num_returns=1)[0]:
-                    if ref in pending:
-                        handle(ref)
-            ray.get(self.replay.set_draining.remote(False))  # the replay a rebuild made is not draining anyway
-            sac_launched, reward_launched = self.sac_updates, self.reward_updates  # what a cut call did not make
-
-        def handle(ref: Any) -> None:
-            kind, index = pending.pop(ref)
-            try:
-                result = ray.get(ref)
-            except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
-                if kind == "chunk" and isinstance(exc, RayTaskError):
-                    # The worker lives: its write into the replay failed because the replay died.
-                    rebuild(f"replay actor died under a worker's write: {type(exc).__name__}")
-                    return
-                if kind in ("chunk", "rollout", "ping"):
-                    gone = kind == "ping" and not isinstance(exc, ActorUnavailableError)  # no restart left
-                    if restarting[index] > _MAX_RESTART_S or gone:
-                        raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
-                    if kind != "ping" and answered[index]:
-                        answered[index] = False
-                        self.worker_restarts += 1
-                        failures[index] += 1
-                        if failures[index] > rt.max_worker_restarts + 1:
-                            raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
-                        lost = chunk_size if kind == "chunk" else 0  # the chunk it was collecting
-                        self.event("worker_restarted", worker=index, error=type(exc).__name__, lost_transitions=lost)
-                    restarting[index] += 1
-                    self.sent_versions[index] = -1  # the restarted worker needs the weights again
-                    self.worker_processes[index] = None  # counted: its next process is no new death
-                    time.sleep(1.0)  # give Ray the moment it needs to bring the process back
-                    if kind == "rollout":
-                        rebuild(f"roll-out worker {index} died during det-MEDIRL roll-outs")
-                    return
-                rebuild(f"{kind} actor died: {type(exc).__name__}")
-                return
-            if kind in ("chunk", "rollout", "ping"):
-                if kind != "ping":  # a chunk, not an answer, ends a streak of deaths
-                    failures[index] = 0
-                restarting[index] = 0
-                answered[index] = True
-            if kind == "ping":
-                self.worker_processes[index] = result  # the restarted process: its receipts are no new restart
-            elif kind == "chunk":
-                self.inserted = max(self.inserted, result.insert.num_inserted)
-                self.replay_open = result.insert.can_insert
-                self.window.add_episodes(result.episodes)
-                version = result.policy_version
-                before, self.worker_processes[index] = self.worker_processes[index], result.process
-                if before is not None and result.process != before:
-                    # Ray restarted the worker between two calls: no call failed, yet its process is new.
-                    self.worker_restarts += 1
-                    self.event("worker_restarted", worker=index, error="restarted between calls")
-                if version < 0 <= self.sent_versions[index]:
-                    self.sent_versions[index] = -1  # weights were sent, yet the chunk knows none: send them again
-                self.used_versions[index] = version
-            elif kind == "rollout":
-                self.rollout_steps += result.num_env_steps
-            elif kind == "sac":
-                metrics, self.policy_ref = result
-                self.sac_updates += len(metrics)
-                self.policy_version = self.sac_updates
-                for m in metrics:
-                    self.window.record(m)
-            elif kind == "reward":
-                metrics, self.reward_ref = result
-                self.reward_updates += len(metrics)
-                for m in metrics:
-                    self.window.record(m)
-
-        def rebuild(reason: str) -> None:
-            """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there."""
-            nonlocal sac_launched, reward_launched
-            drain_quietly()
-            self.rebuild_from_checkpoint(reason)
-            sac_launched, reward_launched = self.sac_updates, self.reward_updates
-
-        def drain_quietly() -> None:
-            for ref in list(pending):
-                pending.pop(ref)
-                try:
-                    ray.get(ref, timeout=30)
-                except Exception:  # noqa: BLE001 - the calls of a dead actor fail; they are rebuilt anyway
-                    pass
-
         while not self.done():
-            try:
-                launch_learners()
-                launch_workers()
-            except RayActorError as exc:  # the replay, asked directly whether it takes chunks, has died
-                rebuild(f"replay actor died: {type(exc).__name__}")
-                continue
-            if not pending:
-                time.sleep(_WAIT_S)
-                continue
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for ref in ready:
-                if ref in pending:  # a rebuild may have dropped it
-                    handle(ref)
+            self.step()
             now = time.perf_counter()
-            self.elapsed_s += now - last
+            self.counters.elapsed_s += now - last
             last = now
-            bar.update(max(0, min(self.iteration, total) - bar.n))
+            progress.advance(self.iteration)
             # The line at the budget waits for the learners to finish, so it holds the final counters.
-            if (next_log <= self.iteration < total) or self.done():
-                span = max(now - mark["time"], 1e-9)
-                rates = {
-                    "iterations_per_s": round((self.iteration - mark["iteration"]) / span, 2),
-                    "env_steps_per_s": round((self.env_steps - mark["env"]) / span, 2),
-                    "sac_updates_per_s": round((self.sac_updates - mark["sac"]) / span, 2),
-                    "reward_updates_per_s": round((self.reward_updates - mark["reward"]) / span, 2),
-                }
-                line = self.window.line(self.counters(rates))
-                logger.log(line)
-                mark = {
-                    "time": now,
-                    "iteration": self.iteration,
-                    "env": self.env_steps,
-                    "sac": self.sac_updates,
-                    "reward": self.reward_updates,
-                }
-                next_log = (self.iteration // train.log_every + 1) * train.log_every
-                bar.set_postfix(
-                    {k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None}
+            if progress.log_due(self.iteration, self.done()):
+                rates = progress.rates(self.counters)
+                line = self.window.line(
+                    self.counters.line(self.schedule, rates, self.weight_lag(), self.worker_restarts)
                 )
-            if (next_checkpoint <= self.iteration < total) or self.done():
-                try:
-                    cut = time.perf_counter()
-                    drain()
-                    folder = self.checkpoint()
-                    self.event(
-                        "checkpoint",
-                        due=min(next_checkpoint, total),
-                        folder=folder.name,
-                        drain_s=round(time.perf_counter() - cut, 3),
-                        quiet=True,
-                    )
-                except RayActorError as exc:  # the replay, asked directly while draining, or an actor in its snapshot
-                    rebuild(f"an actor died during a checkpoint: {type(exc).__name__}")
-                next_checkpoint = (self.iteration // train.checkpoint_every + 1) * train.checkpoint_every
+                logger.log(line)
+                progress.logged(line)
+            if progress.checkpoint_due(self.iteration, self.done()):
+                self.cut_checkpoint(min(progress.next_checkpoint, train.iterations))
+                progress.checkpointed(self.iteration)
                 last = time.perf_counter()
-        drain()
-        bar.close()
+        self.drain()
+        progress.close()
         return line
-
-
-def replay_ingest_rate(cfg: ExperimentConfig, num_writers: int = 2, seconds: float = 5.0) -> float:
-    """Transitions/s one replay actor stores when `num_writers` actors push chunks at it as fast as it takes them.
-
-    The chunks are `runtime.chunk_steps` x `train.num_envs` transitions of the configured feature
-    size (the real shapes; the values do not matter), written with `add_chunk` as the workers do.
-    Starts its own local Ray instance unless one is running.
-    """
-    started = connect(cfg, "local")
-    try:
-        kwargs = replay_kwargs(cfg, run_seeds(cfg))
-        replay = ray.remote(ReplayBuffer).options(num_cpus=0).remote(**{**kwargs, "limits": {}, "budget": None})
-        size = cfg.runtime.chunk_steps * cfg.train.num_envs
-        rng = np.random.default_rng(cfg.seed)
-        dim = kwargs["obs_dim"]
-        chunk = TransitionBatch(
-            obs=(rng.random((size, dim)) < 0.1).astype(np.float32),
-            action=rng.uniform(-1, 1, (size, 2)).astype(np.float32),
-            reward=np.zeros(size, np.float32),
-            next_obs=(rng.random((size, dim)) < 0.1).astype(np.float32),
-            terminated=np.zeros(size, bool),
-            truncated=np.arange(size) % 500 == 499,  # episodes end now and then, as in training
-            step=np.arange(size, dtype=np.int64) % 500,
-            episode_id=np.arange(size, dtype=np.int64) // 500,
-            policy_version=np.zeros(size, np.int64),
-            behaviour_log_prob=np.zeros(size, np.float32),
-            collided=np.zeros(size, bool),
-        )
-
-        @ray.remote(num_cpus=0)
-        def write(replay: Any, chunk: TransitionBatch, seconds: float) -> int:
-            stored, end = 0, time.perf_counter() + seconds
-            while time.perf_counter() < end:
-                stored += ray.get(replay.add_chunk.remote(chunk)).stored
-            return stored
-
-        ray.get(replay.add_chunk.remote(chunk))  # the actor is up
-        start = time.perf_counter()
-        total = sum(ray.get([write.remote(replay, chunk, seconds) for _ in range(num_writers)]))
-        rate = total / (time.perf_counter() - start)
-        ray.kill(replay)
-        return rate
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def train_ray(
@@ -551,7 +505,7 @@ def train_ray(
             last = trainer.run(logger)
         finally:
             logger.close()
-        for handle in (*trainer.workers, trainer.sac, trainer.reward, trainer.replay):
+        for handle in (*(w.handle for w in trainer.workers), trainer.sac, trainer.reward, trainer.replay):
             if handle is not None:
                 ray.kill(handle, no_restart=True)
     finally:

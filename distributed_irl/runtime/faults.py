@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from distributed_irl.config import ExperimentConfig, save_config
-from distributed_irl.runtime.loop import env_step_budget
+from distributed_irl.objectives import make_objective
 
 ACTOR_TITLES = {
     "rollout_worker": "ray::_RolloutWorker",
@@ -112,7 +112,10 @@ def _budget_met(run_dir: Path, cfg: ExperimentConfig) -> bool:
     if not lines:
         return False
     last = lines[-1]
-    return last["iteration"] == cfg.train.iterations and last["env_steps"] == env_step_budget(cfg.train)
+    return (
+        last["iteration"] == cfg.train.iterations
+        and last["env_steps"] == make_objective(cfg).schedule().env_step_budget
+    )
 
 
 def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float = 1800.0) -> dict[str, Any]:

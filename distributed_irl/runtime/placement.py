@@ -34,6 +34,13 @@ def connect(cfg: ExperimentConfig, mode: str) -> bool:
     return True
 
 
+def start_actor(cls: type, options: dict[str, Any], *args: Any, **kwargs: Any) -> Any:
+    """`cls` started as a Ray actor with `options`. Its handle is typed `Any`: the driver calls its methods
+    with `.remote`, which Ray's stubs cannot express for a class's own methods."""
+    handle: Any = ray.remote(cls).options(**options).remote(*args, **kwargs)
+    return handle
+
+
 def actor_bundles(cfg: ExperimentConfig) -> list[dict[str, float]]:
     """The CPUs of each actor that holds a share, in placement-group bundle order: workers, SAC, reward."""
     rt = cfg.runtime

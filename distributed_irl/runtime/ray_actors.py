@@ -14,14 +14,11 @@ from typing import Any, NamedTuple
 import ray
 import torch
 
-from distributed_irl.actors.replay import InsertReceipt
+from distributed_irl.actors.builder import Builder
 from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.runtime.serial import (
-    make_reward_learner,
-    make_sac_learner,
-    run_seeds,
-)
+from distributed_irl.registry import install_plugins
+from distributed_irl.replay import InsertReceipt
 from distributed_irl.types import EpisodeStats, Weights
 
 _MIN_BACKOFF_S = 0.002
@@ -55,8 +52,13 @@ class _RolloutWorker(RolloutWorker, _Located):
     """A rollout worker that writes its chunks into the replay actor itself (worker -> replay, one copy).
 
     The replay's handle comes with every call, so a worker that Ray restarts, or that outlives a
-    rebuilt replay, always writes to the current one.
+    rebuilt replay, always writes to the current one. `plugins` are the config's registered entries
+    that are not built-ins (`registry.plugins`), registered here before the env is built.
     """
+
+    def __init__(self, plugins: dict[str, dict[str, Any]], **kwargs: Any) -> None:
+        install_plugins(plugins)
+        super().__init__(**kwargs)
 
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Weights | None) -> ChunkReceipt:
         chunk = self.collect(num_steps, random, weights)
@@ -68,9 +70,10 @@ class _RolloutWorker(RolloutWorker, _Located):
 class _SACLearner(_Located):
     """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
 
-    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+    def __init__(self, cfg: ExperimentConfig, replay: Any, plugins: dict[str, dict[str, Any]]) -> None:
+        install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
-        self.learner = make_sac_learner(cfg, run_seeds(cfg))
+        self.learner = Builder(cfg).sac_learner()
         self.replay = replay
         self.batch_size = cfg.sac.batch_size
         self.prefetch = cfg.runtime.prefetch
@@ -86,7 +89,7 @@ class _SACLearner(_Located):
         when the rate limit holds it back while the replay is draining."""
         if reward_weights is not None:
             self.learner.set_reward_weights(reward_weights)
-        metrics = []
+        metrics: list[dict[str, float]] = []
         backoff = _MIN_BACKOFF_S
         start, waited = time.perf_counter(), 0.0
         if self.request is None:
@@ -96,7 +99,7 @@ class _SACLearner(_Located):
                 asked = time.perf_counter()
                 granted = ray.get(self.request)
                 self._ask()  # the next request travels while these batches train
-                if not granted and ray.get(self.replay.is_draining.remote()):
+                if not granted and ray.get(self.replay.stop_waiting.remote("sac")):
                     break  # a checkpoint's cut: the chunks these updates wait for come after it
                 if not granted:  # rate-limited: the env has not paid for these updates yet
                     time.sleep(backoff)  # back off, so waiting does not eat the CPU the others need
@@ -132,11 +135,13 @@ class _SACLearner(_Located):
 
 
 class _RewardLearner(_Located):
-    """The reward learner actor: ReplayIRL pulls replay episodes; det-MEDIRL gets fresh roll-outs."""
+    """The reward learner actor: pulls replay episodes (`train`) or gets fresh roll-outs (`train_on_rollouts`),
+    as the objective's `reward_data` says."""
 
-    def __init__(self, cfg: ExperimentConfig, replay: Any) -> None:
+    def __init__(self, cfg: ExperimentConfig, replay: Any, plugins: dict[str, dict[str, Any]]) -> None:
+        install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
-        learner = make_reward_learner(cfg, run_seeds(cfg))
+        learner = Builder(cfg).reward_learner()
         assert learner is not None
         self.learner = learner
         self.replay = replay
@@ -144,12 +149,12 @@ class _RewardLearner(_Located):
 
     def train(self, num_updates: int, policy_weights: Weights) -> tuple[list[dict[str, float]], Any]:
         self.learner.set_policy_weights(policy_weights)
-        metrics = []
+        metrics: list[dict[str, float]] = []
         backoff = _MIN_BACKOFF_S
         while len(metrics) < num_updates:
             episodes = ray.get(self.replay.sample_episodes.remote(self.num_episodes, "reward"))
-            if episodes is None and ray.get(self.replay.is_draining.remote()):
-                break  # a checkpoint's cut (see `_SACLearner.train`)
+            if episodes is None and ray.get(self.replay.stop_waiting.remote("reward")):
+                break  # a checkpoint's cut (see `_SACLearner.train`), or no episode will ever come
             if episodes is None:
                 time.sleep(backoff)
                 backoff = min(2 * backoff, _MAX_BACKOFF_S)
@@ -158,8 +163,9 @@ class _RewardLearner(_Located):
             metrics.append(self.learner.update(episodes))
         return metrics, ray.put(self.learner.weights())
 
-    def train_det_medirl(self, rollouts: Any) -> tuple[list[dict[str, float]], Any]:
-        metrics = self.learner.update_det_medirl(rollouts.episodes)
+    def train_on_rollouts(self, rollouts: Any) -> tuple[list[dict[str, float]], Any]:
+        """One reward update on roll-outs a worker made with the latest policy."""
+        metrics = self.learner.update(rollouts.episodes)
         metrics["rollout_success_rate"] = float(rollouts.success.mean())
         return [metrics], ray.put(self.learner.weights())
 

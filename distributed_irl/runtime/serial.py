@@ -15,17 +15,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import torch
-from tqdm import tqdm
 
-from distributed_irl.actors.learners import RewardLearner, SACLearner
-from distributed_irl.actors.replay import ReplayBuffer
-from distributed_irl.actors.rollout import ACTION_DIM, RolloutWorker
+from distributed_irl.actors.builder import Builder
+from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.demos import load_demos
-from distributed_irl.features.risk import feature_dim
+from distributed_irl.objectives import make_objective
+from distributed_irl.replay import ReplayBuffer
 from distributed_irl.runs import (
     MetricsLogger,
     check_checkpoint_fits,
@@ -37,66 +35,8 @@ from distributed_irl.runs import (
     run_dir_path,
     save_checkpoint,
 )
-from distributed_irl.runtime.loop import MetricsWindow, env_step_budget, make_rate_limits
+from distributed_irl.runtime.progress import RATE_NAMES, Counters, MetricsWindow, Progress, checkpoint_state
 from distributed_irl.types import Weights
-
-RATE_NAMES = ("iterations_per_s", "env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s")
-"""Per-component rates in every metrics line, serial and Ray alike."""
-
-
-class RunSeeds(NamedTuple):
-    """The seed sequences of a run's components, derived from `cfg.seed` the same way in every mode."""
-
-    workers: np.random.SeedSequence
-    """Spawn one child per rollout worker, in worker order."""
-    replay: np.random.SeedSequence
-    sac: np.random.SeedSequence
-    reward: np.random.SeedSequence
-
-
-def run_seeds(cfg: ExperimentConfig) -> RunSeeds:
-    return RunSeeds(*np.random.SeedSequence(cfg.seed).spawn(4))
-
-
-def make_sac_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> SACLearner:
-    irl = cfg.irl if cfg.train.algo != "sac_handcrafted" else None
-    replay_irl = cfg.train.algo == "replay_irl"
-    absorbing = replay_irl and cfg.irl.absorbing  # det-MEDIRL does not learn R(absorbing)
-    sac_reward = cfg.irl.sac_reward if replay_irl else "r"
-    return SACLearner(feature_dim(cfg.features), cfg.sac, irl, seeds.sac, absorbing=absorbing, sac_reward=sac_reward)
-
-
-def make_reward_learner(cfg: ExperimentConfig, seeds: RunSeeds) -> RewardLearner | None:
-    """The reward learner, or None for the hand-crafted baseline."""
-    if cfg.train.algo == "sac_handcrafted":
-        return None
-    demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
-    return RewardLearner(feature_dim(cfg.features), cfg.sac, cfg.irl, demos, seeds.reward)
-
-
-def replay_kwargs(cfg: ExperimentConfig, seeds: RunSeeds, error_buffer: float = 0.0) -> dict[str, Any]:
-    """`ReplayBuffer` arguments with the schedule's rate limits (`error_buffer` 0: serial lockstep)."""
-    return {
-        "capacity": cfg.replay.capacity,
-        "obs_dim": feature_dim(cfg.features),
-        "action_dim": ACTION_DIM,
-        "limits": make_rate_limits(cfg.train, error_buffer),
-        "seed": seeds.replay,
-        "budget": env_step_budget(cfg.train),
-    }
-
-
-def worker_kwargs(cfg: ExperimentConfig, seeds: RunSeeds, index: int, num_workers: int) -> dict[str, Any]:
-    """`RolloutWorker` arguments of worker `index` of `num_workers`."""
-    return {
-        "env_cfg": cfg.env,
-        "features_cfg": cfg.features,
-        "data_cfg": cfg.data,
-        "sac_cfg": cfg.sac,
-        "num_envs": cfg.train.num_envs,
-        "worker_index": index,
-        "seed": seeds.workers.spawn(num_workers)[index],
-    }
 
 
 class SerialTrainer:
@@ -107,19 +47,22 @@ class SerialTrainer:
         self.run_dir = run_dir
         self.progress = progress
         torch.set_num_threads(cfg.train.torch_threads)
-        seeds = run_seeds(cfg)
-        self.sac = make_sac_learner(cfg, seeds)
-        self.reward = make_reward_learner(cfg, seeds)
+        build = Builder(cfg)
+        self.schedule = build.schedule
+        self.reward_data = build.objective.reward_data
+        self.sac = build.sac_learner()
+        self.reward = build.reward_learner()
         if self.reward is not None:  # the learners start from each other's initial weights
             self.sac.set_reward_weights(self.reward.weights())
             self.reward.set_policy_weights(self.sac.weights())
-        self.replay = ReplayBuffer(**replay_kwargs(cfg, seeds))
-        self.worker = RolloutWorker(**worker_kwargs(cfg, seeds, 0, 1))
-        self.iteration = 0
-        self.env_steps = 0
-        """Every env step taken, det-MEDIRL's roll-outs included."""
-        self.elapsed_s = 0.0
+        self.replay = ReplayBuffer(**build.replay_kwargs())
+        self.worker = RolloutWorker(**build.worker_kwargs(0, 1))
+        self.counters = Counters()
         self.window = MetricsWindow()
+
+    @property
+    def iteration(self) -> int:
+        return self.schedule.iteration(self.counters.inserted, self.counters.reward_updates)
 
     # ------------------------------------------------------------------ one step of each component
 
@@ -128,89 +71,75 @@ class SerialTrainer:
         if self.sac.num_updates > self.worker.policy_version:
             self.worker.set_weights(self.sac.weights())
         chunk = self.worker.collect(1, random=self.replay.num_inserted < self.cfg.train.warmup_steps)
-        self.env_steps += len(chunk.transitions.reward)
         self.replay.add(chunk.transitions)
+        self.counters.inserted = self.replay.num_inserted
         self.window.add_episodes(chunk.episodes)
         while (batch := self.replay.sample(self.cfg.sac.batch_size, "sac")) is not None:
             self.window.record(self.sac.update(batch))
+        self.counters.sac_updates = self.sac.num_updates
 
-    def replay_irl_updates(self) -> None:
+    def replay_reward_updates(self) -> None:
+        """The reward updates the env steps paid for, each on episodes sampled from the replay."""
         assert self.reward is not None
         while (agent := self.replay.sample_episodes(self.cfg.irl.num_agent_episodes, "reward")) is not None:
             self.reward.set_policy_weights(self.sac.weights())
             self.window.record(self.reward.update(agent))
             self.sac.set_reward_weights(self.reward.weights())
+        self.counters.reward_updates = self.reward.num_updates
 
-    def det_medirl_update(self) -> None:
+    def rollout_reward_update(self) -> None:
+        """One reward update on fresh deterministic roll-outs of the current policy (every env step counted)."""
         assert self.reward is not None
         self.worker.set_weights(self.sac.weights())
         rollouts = self.worker.rollout_episodes(self.cfg.irl.num_agent_episodes)
-        self.env_steps += rollouts.num_env_steps
-        metrics = self.reward.update_det_medirl(rollouts.episodes)
+        self.counters.rollout_steps += rollouts.num_env_steps
+        metrics = self.reward.update(rollouts.episodes)
         metrics["rollout_success_rate"] = float(rollouts.success.mean())
         self.window.record(metrics)
         self.sac.set_reward_weights(self.reward.weights())
+        self.counters.reward_updates = self.reward.num_updates
 
     def iterate(self) -> None:
-        """One iteration of the configured algorithm."""
-        train = self.cfg.train
-        if train.algo == "det_medirl":
+        """One iteration: an env step of every env with its updates, or for an objective that learns from
+        fresh roll-outs, the env steps of one reward block and that reward update."""
+        if self.reward_data == "rollouts":
             while not self.replay.take_turn("reward"):
                 self.env_step()
-            self.det_medirl_update()
-        else:
-            self.env_step()
-            if train.algo == "replay_irl":
-                self.replay_irl_updates()
-        self.iteration += 1
+            self.rollout_reward_update()
+            return
+        self.env_step()
+        if self.reward_data == "replay":
+            self.replay_reward_updates()
 
     # ------------------------------------------------------------------ logging and checkpoints
 
-    def _progress(self) -> dict[str, float]:
-        reward = self.reward.num_updates if self.reward is not None else 0
-        progress = (self.iteration, self.env_steps, self.sac.num_updates, reward)
-        return dict(zip(RATE_NAMES, map(float, progress), strict=True))
-
-    def counters(self, rates: dict[str, float]) -> dict[str, Any]:
-        """The counters of a metrics line, named as in the Ray runtime (serial: no weight lag, no restarts)."""
-        return {
-            "iteration": self.iteration,
-            "env_steps": self.env_steps,
-            "sac_updates": self.sac.num_updates,
-            "reward_updates": self.reward.num_updates if self.reward is not None else 0,
-            **rates,
-            "wall_time_s": round(self.elapsed_s, 3),
-            "weight_lag": 0.0,
-            "worker_restarts": 0,
-        }
-
     def summary(self, rates: dict[str, float] | None = None) -> dict[str, Any]:
-        """The metrics line of the current iteration (window means since the last line)."""
-        return self.window.line(self.counters(rates or dict.fromkeys(RATE_NAMES, 0.0)))
+        """The metrics line of the current iteration (serial: no weight lag, no restarts)."""
+        rates = rates or dict.fromkeys(RATE_NAMES, 0.0)
+        return self.window.line(self.counters.line(self.schedule, rates, weight_lag=0.0, restarts=0))
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "iteration": self.iteration,
-            "env_steps": self.env_steps,
-            "elapsed_s": self.elapsed_s,
-            "episodes": self.window.state_dict(),
-            "sac": self.sac.state_dict(),
-            "reward": self.reward.state_dict() if self.reward is not None else None,
-            "replay": self.replay.state_dict(),
-            "workers": [self.worker.state_dict()],
-        }
+        reward = self.reward.state_dict() if self.reward is not None else None
+        return checkpoint_state(
+            self.counters,
+            self.schedule,
+            self.window,
+            self.sac.state_dict(),
+            reward,
+            self.replay.state_dict(),
+            [self.worker.state_dict()],
+        )
 
     def load_state_dict(self, state: dict[str, Any], replay_path: Path | None) -> None:
-        self.iteration = int(state["iteration"])
-        self.env_steps = int(state["env_steps"])
-        self.elapsed_s = float(state["elapsed_s"])
+        self.counters = Counters.from_state(state)
         self.window.load_state_dict(state["episodes"])
         self.sac.load_state_dict(state["sac"])
         if self.reward is not None:
             self.reward.load_state_dict(state["reward"])
             self.reward.set_policy_weights(self.sac.weights())
         self.replay.restore(replay_path, state["replay"])
-        self.worker.load_state_dict(state["workers"][0])
+        if state["workers"]:
+            self.worker.load_state_dict(state["workers"][0])
         self.worker.set_weights(self.sac.weights())
 
     def checkpoint(self) -> Path:
@@ -222,36 +151,24 @@ class SerialTrainer:
         """Iterate to the budget, logging every `log_every` and checkpointing every `checkpoint_every`."""
         train = self.cfg.train
         line: dict[str, Any] = {}
-        bar = tqdm(
-            total=train.iterations,
-            initial=self.iteration,
-            desc=train.algo,
-            unit="it",
-            disable=not self.progress,
-            mininterval=1.0,
-        )
+        progress = Progress(train, train.algo, self.counters, self.schedule, self.progress)
         last_time = time.perf_counter()
-        mark = {"elapsed": self.elapsed_s, **self._progress()}
         while self.iteration < train.iterations:
             self.iterate()
-            bar.update()
+            progress.advance(self.iteration)
             now = time.perf_counter()
-            self.elapsed_s += now - last_time
+            self.counters.elapsed_s += now - last_time
             last_time = now
-            if self.iteration % train.log_every == 0 or self.iteration == train.iterations:
-                span = max(self.elapsed_s - mark["elapsed"], 1e-9)
-                now_progress = self._progress()
-                rates = {name: round((now_progress[name] - mark[name]) / span, 2) for name in RATE_NAMES}
-                line = self.summary(rates)
+            done = self.iteration >= train.iterations
+            if progress.log_due(self.iteration, done):
+                line = self.summary(progress.rates(self.counters))
                 logger.log(line)
-                mark = {"elapsed": self.elapsed_s, **now_progress}
-                bar.set_postfix(
-                    {k: f"{line[k]:.3g}" for k in ("success_rate", "feature_rmse") if line.get(k) is not None}
-                )
-            if self.iteration % train.checkpoint_every == 0 or self.iteration == train.iterations:
+                progress.logged(line)
+            if progress.checkpoint_due(self.iteration, done):
                 self.checkpoint()
+                progress.checkpointed(self.iteration)
                 last_time = time.perf_counter()  # checkpoint time is not training time
-        bar.close()
+        progress.close()
         return line
 
 
@@ -262,7 +179,7 @@ def prepare_inputs(cfg: ExperimentConfig) -> None:
     actor only reads the caches.
     """
     load_scene(cfg.env.scene, cfg.data)
-    if cfg.train.algo != "sac_handcrafted":
+    if make_objective(cfg).learns_reward:
         load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
 
 

@@ -5,18 +5,11 @@ import dataclasses
 import numpy as np
 import torch
 
-from distributed_irl.actors.replay import RateLimiter, ReplayBuffer
+from distributed_irl.actors.builder import Builder
 from distributed_irl.actors.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig, load_config
-from distributed_irl.replay import EpisodeReplay
-from distributed_irl.runtime.loop import make_rate_limits
-from distributed_irl.runtime.serial import (
-    make_reward_learner,
-    make_sac_learner,
-    replay_kwargs,
-    run_seeds,
-    worker_kwargs,
-)
+from distributed_irl.objectives import make_objective
+from distributed_irl.replay import EpisodeReplay, RateLimiter, ReplayBuffer
 
 
 def test_rate_limiter_keeps_the_ratio_within_its_buffer() -> None:
@@ -34,8 +27,9 @@ def test_rate_limiter_keeps_the_ratio_within_its_buffer() -> None:
 
 
 def test_serial_schedule_is_algorithm_1() -> None:
-    train = load_config(None, ["train.warmup_steps=5", "train.reward_every=3"]).train
-    limits = make_rate_limits(train)
+    limits = (
+        make_objective(load_config(None, ["train.warmup_steps=5", "train.reward_every=3"])).schedule().rate_limits()
+    )
     sac, reward = limits["sac"], limits["reward"]
     done_sac, done_reward = [], []
     for inserts in range(1, 15):
@@ -56,15 +50,11 @@ def test_shells_collect_add_sample_update(experiment_cfg: ExperimentConfig) -> N
         ),
         data=experiment_cfg.data,
     )
-    seeds = run_seeds(cfg)
-    sac, reward, replay = (
-        make_sac_learner(cfg, seeds),
-        make_reward_learner(cfg, seeds),
-        ReplayBuffer(**replay_kwargs(cfg, seeds)),
-    )
+    build = Builder(cfg)
+    sac, reward, replay = build.sac_learner(), build.reward_learner(), ReplayBuffer(**build.replay_kwargs())
     assert reward is not None
     worker = RolloutWorker(
-        **worker_kwargs(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, num_envs=2)), seeds, 0, 1)
+        **Builder(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, num_envs=2))).worker_kwargs(0, 1)
     )
     obs_dim = worker.env.core.num_features
     worker.set_weights(sac.weights())
@@ -101,8 +91,7 @@ def test_a_collision_ending_reaches_the_reward_learner_as_collided(experiment_cf
         load_config(None, ["sac.hidden_sizes=[16]", "env.end_on_collision=true", "env.max_steps=30"]),
         data=experiment_cfg.data,
     )
-    seeds = run_seeds(cfg)
-    worker = RolloutWorker(**worker_kwargs(cfg, seeds, 0, 1))
+    worker = RolloutWorker(**Builder(cfg).worker_kwargs(0, 1))
     state = worker.env.state
     assert state is not None
     # Stand where another pedestrian walks at the next frame: the step collides and ends the episode.

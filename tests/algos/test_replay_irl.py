@@ -6,19 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from distributed_irl.algos.replay_irl import (
+from distributed_irl.algos.reward_model import (
+    RewardModel,
     absorbing_states,
-    det_medirl_loss,
-    expert_log_density,
     feature_rmse,
     relabel_rewards,
-    replay_irl_loss,
     unique_rows,
 )
-from distributed_irl.algos.reward_model import RewardModel
-from distributed_irl.config import IRLConfig
+from distributed_irl.config import ExperimentConfig, IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet
+from distributed_irl.objectives.det_medirl import det_medirl_loss
+from distributed_irl.objectives.replay_irl import ReplayIRL, expert_log_density, replay_irl_loss
 from distributed_irl.types import EpisodeBatch
 
 
@@ -191,13 +190,13 @@ def test_each_density_option_ranks_an_expert_state_above_a_replay_state(density:
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
     cfg = IRLConfig(hidden_sizes=(16,), lr=3e-3, gamma=1.0, density=density)  # type: ignore[arg-type]
-    model = RewardModel(4, 2, cfg, seed=0)
+    model = RewardModel(4, cfg, seed=0)
     policy = TanhGaussianPolicy(4, 2, (8,), -20.0, 2.0)
     lengths = [10] * 8
     for _ in range(100):
         expert = _toy_episodes(rng, lengths, preferred=1.0)
         agent = _toy_episodes(rng, lengths, preferred=0.0, log_prob=2.0)
-        metrics = model.update_replay_irl(expert, agent, policy)
+        metrics = ReplayIRL(ExperimentConfig(irl=cfg)).update(model, expert, agent, policy)
     expert_like = np.array([[1, 0, 1, 0]], np.float32)
     replay_like = np.array([[0, 0, 1, 0]], np.float32)
     assert relabel_rewards(model.net, expert_like)[0] > relabel_rewards(model.net, replay_like)[0]
@@ -205,7 +204,9 @@ def test_each_density_option_ranks_an_expert_state_above_a_replay_state(density:
         assert metrics["discriminator_expert_accuracy"] > 0.5 and metrics["discriminator_agent_accuracy"] > 0.5
     assert metrics["agent_behaviour_log_prob_mean"] == pytest.approx(2.0)
     # The density term used: the expert constant is dropped along with the replay density.
-    assert model.log_expert_density == (0.0 if density == "none" else expert_log_density(cfg.sigma_t, 2))
+    assert ReplayIRL(ExperimentConfig(irl=cfg)).log_expert_density(2) == (
+        0.0 if density == "none" else expert_log_density(cfg.sigma_t, 2)
+    )
 
 
 def test_groups_are_averaged_per_episode_not_over_the_union() -> None:
@@ -238,11 +239,13 @@ def test_reward_learner_ranks_the_expert_feature_higher() -> None:
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
     cfg = IRLConfig(hidden_sizes=(32, 32), lr=3e-3, gamma=0.99)
-    model = RewardModel(4, 2, cfg, seed=0)
+    model = RewardModel(4, cfg, seed=0)
     policy = TanhGaussianPolicy(4, 2, (16,), -20.0, 2.0)
     lengths = [20] * 16
     for _ in range(150):
-        metrics = model.update_replay_irl(_toy_episodes(rng, lengths, 0.9), _toy_episodes(rng, lengths, 0.1), policy)
+        metrics = ReplayIRL(ExperimentConfig(irl=cfg)).update(
+            model, _toy_episodes(rng, lengths, 0.9), _toy_episodes(rng, lengths, 0.1), policy
+        )
     on = np.array([[1, 0, 0, 0], [1, 1, 1, 1]], np.float32)
     off = np.array([[0, 0, 0, 0], [0, 1, 1, 1]], np.float32)
     assert np.all(relabel_rewards(model.net, on) > relabel_rewards(model.net, off) + 0.5)
@@ -267,7 +270,7 @@ def test_unique_rows_is_exact_for_binary_and_real_rows() -> None:
 def test_deduplicated_update_equals_the_plain_loss(density: str, absorbing: bool) -> None:
     rng = np.random.default_rng(2)
     cfg = IRLConfig(hidden_sizes=(16,), density=density, absorbing=absorbing)  # type: ignore[arg-type]
-    model = RewardModel(6, 2, cfg, seed=0)
+    model = RewardModel(6, cfg, seed=0)
     policy = TanhGaussianPolicy(6, 2, (8,), -20.0, 2.0)
 
     def batch(n: int, collided: bool) -> EpisodeBatch:
@@ -291,10 +294,10 @@ def test_deduplicated_update_equals_the_plain_loss(density: str, absorbing: bool
             model.net(a),
             episodes([30], a, terminated=[True], collided=[True]),
             density_term,
-            model.log_expert_density,
+            ReplayIRL(ExperimentConfig(irl=cfg)).log_expert_density(2),
             cfg.gamma,
             absorbing_reward=model.net(absorbing_states(6)) if absorbing else None,
         )
-    metrics = model.update_replay_irl(expert, agent, policy)
+    metrics = ReplayIRL(ExperimentConfig(irl=cfg)).update(model, expert, agent, policy)
     assert abs(metrics["reward_loss"] - float(expected)) < 1e-4
     assert abs(metrics["agent_log_prob_mean"] - float(log_pi.mean())) < 1e-5

@@ -67,14 +67,14 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
 def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_local: Any, tiny_cfg: Any) -> None:
     import ray
 
-    from distributed_irl.actors.replay import ReplayBuffer
+    from distributed_irl.actors.builder import Builder
+    from distributed_irl.replay import ReplayBuffer
     from distributed_irl.runtime.ray_actors import ChunkReceipt, _RolloutWorker
-    from distributed_irl.runtime.serial import replay_kwargs, run_seeds, worker_kwargs
 
     cfg = tiny_cfg("train.iterations=50", "train.warmup_steps=10")
-    seeds = run_seeds(cfg)
-    replay = ray.remote(ReplayBuffer).options(num_cpus=0).remote(**replay_kwargs(cfg, seeds, error_buffer=32))
-    worker = ray.remote(_RolloutWorker).options(num_cpus=0).remote(**worker_kwargs(cfg, seeds, 0, 1))
+    build = Builder(cfg)
+    replay = ray.remote(ReplayBuffer).options(num_cpus=0).remote(**build.replay_kwargs(error_buffer=32))
+    worker = ray.remote(_RolloutWorker).options(num_cpus=0).remote({}, **build.worker_kwargs(0, 1))
     receipts = [ray.get(worker.collect_into.remote(replay, 16, True, None)) for _ in range(4)]
     assert all(isinstance(r, ChunkReceipt) and not hasattr(r, "transitions") for r in receipts)
     # 16 transitions per chunk until the 50-step budget cuts the fourth; the counts are the replay's own.
@@ -295,6 +295,18 @@ def test_a_checkpoint_before_the_first_episode_ends_does_not_deadlock(
     assert latest_checkpoint(run_dir) is not None
 
 
+def test_a_budget_shorter_than_any_episode_ends_as_in_serial_mode(ray_local: object, tiny_cfg: Any) -> None:
+    """No episode completes within the budget, so the reward learner, which needs whole episodes, never gets
+    one: the run ends at its budget with no reward update, as a serial run does, instead of waiting for ever."""
+    schedule = (*SCHEDULE, "env.max_steps=1000", "train.iterations=300", "train.checkpoint_every=300")
+    run_dir, last = train_ray(tiny_cfg(*schedule, "train.name=short"), mode="local", progress=False)
+    _, serial = train_serial(tiny_cfg(*schedule, "train.name=short-serial"), progress=False)
+    assert last["iteration"] == serial["iteration"] == 300 and last["env_steps"] == 300
+    assert last["sac_updates"] == serial["sac_updates"] == 300 - 100
+    assert last["reward_updates"] == serial["reward_updates"] == 0
+    assert latest_checkpoint(run_dir) is not None
+
+
 STAGES = ("before_write", "during_write", "after_write")
 
 
@@ -304,8 +316,8 @@ class _WorkerThatDies(_RolloutWorker):
     and after it landed but before the receipt reaches the driver. A file counts the deaths, so the
     worker Ray restarts dies at the next point, then carries on."""
 
-    def __init__(self, deaths: str, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def __init__(self, deaths: str, plugins: dict[str, Any], **kwargs: Any) -> None:
+        super().__init__(plugins, **kwargs)
         self.deaths = Path(deaths)
 
     def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Any) -> Any:
@@ -337,8 +349,8 @@ def test_a_worker_dying_at_any_point_of_its_write_is_a_restart(
     deaths = tmp_path / "deaths"
 
     class Dying(_WorkerThatDies):
-        def __init__(self, **kwargs: Any) -> None:
-            super().__init__(str(deaths), **kwargs)
+        def __init__(self, plugins: dict[str, Any], **kwargs: Any) -> None:
+            super().__init__(str(deaths), plugins, **kwargs)
 
     monkeypatch.setattr(driver, "_RolloutWorker", Dying)
     # 8 envs and 32-step chunks: 256 transitions, over Ray's 100 KiB inline limit, so the chunk is an object

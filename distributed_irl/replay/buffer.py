@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from distributed_irl.replay import EpisodeReplay, load_replay, save_replay
+from distributed_irl.replay.ring import EpisodeReplay, load_replay, save_replay
 from distributed_irl.types import EpisodeBatch, TransitionBatch
 
 
@@ -82,8 +82,15 @@ class ReplayBuffer:
     def set_draining(self, draining: bool) -> None:
         self.draining = draining
 
-    def is_draining(self) -> bool:
-        return self.draining
+    def stop_waiting(self, consumer: str) -> bool:
+        """Whether a consumer the rate limit refuses should return from its call rather than wait: while the
+        driver cuts a checkpoint, or when it needs whole episodes, the budget is in and none completed (a
+        budget shorter than any episode: none ever will)."""
+        if self.draining:
+            return True
+        limit = self.limits.get(consumer)
+        at_budget = self.budget is not None and self.num_inserted >= self.budget
+        return at_budget and limit is not None and limit.needs_episodes and self.replay.num_complete_episodes == 0
 
     @property
     def num_inserted(self) -> int:

@@ -1,0 +1,80 @@
+"""`Builder`: every component of a run, made from its config the same way in serial and Ray runs.
+
+As acme's builders: the objective (`train.algo`) and its schedule, the seed of each component, and
+the learners, the replay and the rollout workers. Serial mode calls these in one process; the Ray
+runtime calls each inside the actor that holds the component.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from distributed_irl.actors.learners import RewardLearner, SACLearner
+from distributed_irl.actors.rollout import ACTION_DIM
+from distributed_irl.config import ExperimentConfig
+from distributed_irl.envs.demos import load_demos
+from distributed_irl.features.risk import feature_dim
+from distributed_irl.objectives import make_objective
+
+
+class RunSeeds(NamedTuple):
+    """The seed sequences of a run's components, derived from `cfg.seed` the same way in every mode."""
+
+    workers: np.random.SeedSequence
+    """Spawn one child per rollout worker, in worker order."""
+    replay: np.random.SeedSequence
+    sac: np.random.SeedSequence
+    reward: np.random.SeedSequence
+
+
+class Builder:
+    """The objective, schedule and components of one run."""
+
+    def __init__(self, cfg: ExperimentConfig) -> None:
+        self.cfg = cfg
+        self.objective = make_objective(cfg)
+        self.schedule = self.objective.schedule()
+        self.obs_dim = feature_dim(cfg.features)
+        self.worker_seeds = self.seeds().workers
+        """Spawned once per worker in worker order, so worker `i` gets the same seed in every runtime."""
+
+    def seeds(self) -> RunSeeds:
+        return RunSeeds(*np.random.SeedSequence(self.cfg.seed).spawn(4))
+
+    def sac_learner(self) -> SACLearner:
+        cfg = self.cfg
+        return SACLearner(self.obs_dim, cfg.sac, cfg.irl, self.seeds().sac, self.objective.relabelling())
+
+    def reward_learner(self) -> RewardLearner | None:
+        """The reward learner, or None for an objective that learns no reward."""
+        if not self.objective.learns_reward:
+            return None
+        cfg = self.cfg
+        demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+        return RewardLearner(self.obs_dim, cfg.sac, cfg.irl, demos, self.seeds().reward, self.objective)
+
+    def replay_kwargs(self, error_buffer: float = 0.0) -> dict[str, Any]:
+        """`ReplayBuffer` arguments with the schedule's rate limits (`error_buffer` 0: serial lockstep)."""
+        return {
+            "capacity": self.cfg.replay.capacity,
+            "obs_dim": self.obs_dim,
+            "action_dim": ACTION_DIM,
+            "limits": self.schedule.rate_limits(error_buffer),
+            "seed": self.seeds().replay,
+            "budget": self.schedule.env_step_budget,
+        }
+
+    def worker_kwargs(self, index: int, num_workers: int) -> dict[str, Any]:
+        """`RolloutWorker` arguments of worker `index` of `num_workers` (call in worker order)."""
+        cfg = self.cfg
+        return {
+            "env_cfg": cfg.env,
+            "features_cfg": cfg.features,
+            "data_cfg": cfg.data,
+            "sac_cfg": cfg.sac,
+            "num_envs": cfg.train.num_envs,
+            "worker_index": index,
+            "seed": self.worker_seeds.spawn(num_workers)[index],
+        }
