@@ -550,11 +550,27 @@ def cmd_sweep(args: argparse.Namespace) -> None:
 
 # --------------------------------------------------------------------------- parser
 
+# The subparsers action that `add_subparsers` returns: each subcommand group adds its parsers to one.
+_Commands = argparse._SubParsersAction
+
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `distributed-irl` parser: every subcommand, its options and the function it runs."""
     parser = argparse.ArgumentParser(prog="distributed-irl", description="ReplayIRL social navigation on Ray.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_data(commands)
+    _add_render(commands)
+    _add_train(commands)
+    _add_evaluate(commands)
+    _add_report(commands)
+    _add_ablation(commands)
+    _add_sweep(commands)
+    _add_bench(commands)
+    _add_export(commands)
+    return parser
 
+
+def _add_data(commands: _Commands) -> None:
     data = commands.add_parser("data", help="prepare and inspect the UCY scenes").add_subparsers(
         dest="data_command", required=True, metavar="SUBCOMMAND"
     )
@@ -563,6 +579,27 @@ def build_parser() -> argparse.ArgumentParser:
     for sub, func in ((prepare, cmd_data_prepare), (info, cmd_data_info)):
         sub.add_argument("--scenes", nargs="+", default=None, help="scenes to process (default: all configured)")
         _finish(sub, func, "print JSON instead of a table")
+    _add_data_import(data)
+    demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
+    demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
+    _finish(demos, cmd_data_demos)
+    tolerance = data.add_parser(
+        "tolerance", help="success of the recorded paths walked at other paces: how forgiving replay is"
+    )
+    tolerance.add_argument(
+        "--scenes", nargs="+", default=["students003", "zara"], help="scenes (default: the test scenes)"
+    )
+    tolerance.add_argument(
+        "--paces",
+        type=_paces,
+        default=[0.8, 0.9, 1.0, 1.1, 1.25],
+        metavar="P,P,...",
+        help="paces (default 0.8,...,1.25)",
+    )
+    _finish(tolerance, cmd_data_tolerance, "print JSON instead of a table")
+
+
+def _add_data_import(data: _Commands) -> None:
     imports = data.add_parser(
         "import", help="register a recording in metres (csv, parquet or ETH/UCY frame id x y) as a scene"
     )
@@ -583,24 +620,9 @@ def build_parser() -> argparse.ArgumentParser:
     imports.add_argument("--image", default=None, help="a 720x576 reference frame to draw under renders")
     imports.add_argument("--homography", default=None, help="3x3 matrix taking the frame's (row, col) to metres")
     _finish(imports, cmd_data_import, "print JSON instead of a table")
-    demos = data.add_parser("demos", help="build (and cache) the expert feature trajectories of a scene")
-    demos.add_argument("--scene", nargs="+", default=["students001"], help="scenes (default: students001)")
-    _finish(demos, cmd_data_demos)
-    tolerance = data.add_parser(
-        "tolerance", help="success of the recorded paths walked at other paces: how forgiving replay is"
-    )
-    tolerance.add_argument(
-        "--scenes", nargs="+", default=["students003", "zara"], help="scenes (default: the test scenes)"
-    )
-    tolerance.add_argument(
-        "--paces",
-        type=_paces,
-        default=[0.8, 0.9, 1.0, 1.1, 1.25],
-        metavar="P,P,...",
-        help="paces (default 0.8,...,1.25)",
-    )
-    _finish(tolerance, cmd_data_tolerance, "print JSON instead of a table")
 
+
+def _add_render(commands: _Commands) -> None:
     render = commands.add_parser("render", help="write a video of one episode (MP4 or GIF)")
     render.add_argument("--scene", required=True, help="scene name")
     render.add_argument("--pedestrian", type=_COUNT, required=True, help="index of the replaced pedestrian")
@@ -611,6 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
     _finish(render, cmd_render)
 
+
+def _add_train(commands: _Commands) -> None:
     train = commands.add_parser("train", help="train ReplayIRL, det-MEDIRL or SAC (hand-crafted reward)")
     train.add_argument(
         "--mode",
@@ -622,6 +646,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
     _finish(train, cmd_train, "print the final metrics as JSON (no progress bar)")
 
+
+def _add_evaluate(commands: _Commands) -> None:
     evaluate = commands.add_parser(
         "evaluate", help="replace every pedestrian of the test scenes by the policy and by the ground truth"
     )
@@ -648,6 +674,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", action="store_true", help="print the summaries as JSON (no progress bar)")
     evaluate.set_defaults(func=cmd_evaluate)
 
+
+def _add_report(commands: _Commands) -> None:
     report = commands.add_parser("report", help="the paper's figures, a video and report.md from evaluated runs")
     report.add_argument("--runs", nargs="+", required=True, metavar="RUN_DIR", help="evaluated run directories")
     report.add_argument("--out", required=True, help="output folder (report.md, PNG figures, episodes.mp4)")
@@ -656,6 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--json", action="store_true", help="print the report's numbers as JSON")
     report.set_defaults(func=cmd_report)
 
+
+def _add_ablation(commands: _Commands) -> None:
     ablation = commands.add_parser(
         "ablation", help="variants of a method side by side over their seeds (runs named <variant>-s<seed>)"
     )
@@ -665,6 +695,8 @@ def build_parser() -> argparse.ArgumentParser:
     ablation.add_argument("--json", action="store_true", help="print the table's numbers as JSON")
     ablation.set_defaults(func=cmd_ablation)
 
+
+def _add_sweep(commands: _Commands) -> None:
     sweep = commands.add_parser("sweep", help="hyperparameter search on Ray Tune over the training function")
     sweep.add_argument("--config", required=True, help="sweep file (see configs/sweeps/)")
     sweep.add_argument(
@@ -677,6 +709,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--json", action="store_true", help="print the summary as JSON (no trial table)")
     sweep.set_defaults(func=cmd_sweep)
 
+
+def _add_bench(commands: _Commands) -> None:
     bench = commands.add_parser("bench", help="measure throughput").add_subparsers(
         dest="bench_command", required=True, metavar="SUBCOMMAND"
     )
@@ -697,6 +731,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--every-seconds", type=_SECONDS, default=60.0, help="kill a rollout worker this often in the second run"
     )
     _finish(bench_faults, cmd_bench_faults)
+    _add_bench_system(bench)
+    bench_deploy = bench.add_parser(
+        "deploy", help="Navigator steps/s and latency (features + policy, ONNX) for one robot among people"
+    )
+    bench_deploy.add_argument("--people", type=_COUNT, default=50, help="people around the robot (default 50)")
+    bench_deploy.add_argument("--seconds", type=_SECONDS, default=3.0, help="time of the measurement")
+    _finish(bench_deploy, cmd_bench_deploy)
+
+
+def _add_bench_system(bench: _Commands) -> None:
     bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
     bench_system.add_argument(
         "--iterations", type=_POSITIVE_INT, default=3000, help="budget of each run (default 3000)"
@@ -717,20 +761,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="instead: N serial runs side by side (separate processes), each one's speed against a lone run's",
     )
     _finish(bench_system, cmd_bench_system)
-    bench_deploy = bench.add_parser(
-        "deploy", help="Navigator steps/s and latency (features + policy, ONNX) for one robot among people"
-    )
-    bench_deploy.add_argument("--people", type=_COUNT, default=50, help="people around the robot (default 50)")
-    bench_deploy.add_argument("--seconds", type=_SECONDS, default=3.0, help="time of the measurement")
-    _finish(bench_deploy, cmd_bench_deploy)
 
+
+def _add_export(commands: _Commands) -> None:
     export = commands.add_parser("export", help="write a run's deterministic policy as ONNX, for a robot")
     export.add_argument("--run", required=True, metavar="RUN_DIR", help="the trained run")
     export.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
     export.add_argument("--out", required=True, help="output file, .onnx")
     export.add_argument("--json", action="store_true", help="print JSON")
     export.set_defaults(func=cmd_export)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -172,87 +172,16 @@ def _positive_int(path: Path, raw: dict[str, Any], key: str, default: int, secti
 def load_sweep_config(path: str | Path) -> SweepConfig:
     """Read and validate a sweep file; every error names the file and the key."""
     path = Path(path)
-    try:
-        text = read_utf8(path)
-    except OSError as exc:
-        raise FileNotFoundError(f"{path}: cannot read sweep file ({exc.strerror})") from None
-    raw = yaml_load(text, str(path))
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected a mapping of sweep settings")
-    unknown = sorted(set(raw) - _KEYS)
-    if unknown:
-        raise _fail(path, unknown[0], f"unknown key; expected one of {', '.join(sorted(_KEYS))}")
-    for key in ("base", "space", "metric", "mode"):
-        if key not in raw:
-            raise _fail(path, key, "missing")
-    base = (path.parent / str(raw["base"])).resolve()
-    if not base.exists():
-        raise _fail(path, "base", f"no such training config {base}")
-    overrides_raw = raw.get("overrides") or {}
-    if not isinstance(overrides_raw, dict):
-        raise _fail(path, "overrides", "expected a mapping of config keys to values")
-    overrides = [f"{key}={_yaml_value(value)}" for key, value in overrides_raw.items()]
-    try:
-        base_cfg = load_config(base, overrides)
-    except ConfigError as exc:
-        raise _fail(path, "overrides", str(exc)) from None
-    space_raw = raw["space"]
-    if not isinstance(space_raw, dict) or not space_raw:
-        raise _fail(path, "space", "expected a non-empty mapping of config keys to distributions")
-    space = tuple(_dimension(path, str(key), spec, str(base), overrides) for key, spec in space_raw.items())
-
+    raw = _read_sweep_file(path)
+    base, overrides, base_cfg = _base_config(path, raw)
+    space = _space(path, raw["space"], str(base), overrides)
     mode = raw["mode"]
     if mode not in ("min", "max"):
         raise _fail(path, "mode", f"must be min or max, got {mode!r}")
-    metric = raw["metric"]
-    validation = raw.get("validation") or {}
-    if not isinstance(validation, dict) or set(validation) - {"scene", "num_pedestrians"}:
-        raise _fail(path, "validation", "expected {scene: <name>, num_pedestrians: <n>}")
-    scene = validation.get("scene")
-    if scene is not None and scene not in base_cfg.data.scenes:
-        raise _fail(path, "validation.scene", f"unknown scene {scene!r}; configured: {', '.join(base_cfg.data.scenes)}")
-    if not isinstance(metric, str) or not metric:
-        raise _fail(path, "metric", f"expected a metric name, got {metric!r}")
-    irl_only = ("feature_rmse", "reward_loss", "env_steps_per_reward_update", "rollout_success_rate")
-    if not metric.startswith("validation_") and metric not in TRAINING_METRICS:
-        raise _fail(
-            path,
-            "metric",
-            f"unknown metric {metric!r}; expected one of {', '.join(TRAINING_METRICS)} "
-            f"or validation_<{'|'.join(VALIDATION_METRICS)}>",
-        )
-    if metric in irl_only and base_cfg.train.algo == "sac_handcrafted":
-        raise _fail(path, "metric", f"{metric} is not logged by train.algo sac_handcrafted")
-    if metric.startswith("validation_"):
-        if scene is None:
-            raise _fail(path, "metric", f"{metric} needs a validation scene (validation.scene)")
-        if metric.removeprefix("validation_") not in VALIDATION_METRICS:
-            raise _fail(
-                path, "metric", f"unknown validation metric; expected validation_<{'|'.join(VALIDATION_METRICS)}>"
-            )
-
-    scheduler_raw = raw.get("scheduler", {"type": "fifo"})
-    if isinstance(scheduler_raw, str):
-        scheduler_raw = {"type": scheduler_raw}
-    if not isinstance(scheduler_raw, dict) or set(scheduler_raw) - {"type", "grace_period", "reduction_factor"}:
-        raise _fail(path, "scheduler", "expected {type: fifo|asha, grace_period: n, reduction_factor: n}")
-    scheduler = scheduler_raw.get("type", "fifo")
-    if scheduler not in SCHEDULERS:
-        raise _fail(path, "scheduler.type", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}")
-    grace = _positive_int(path, scheduler_raw, "grace_period", 1, "scheduler.")
-    factor = _positive_int(path, scheduler_raw, "reduction_factor", 2, "scheduler.")
-    if factor < 2:
-        raise _fail(path, "scheduler.reduction_factor", "must be >= 2")
-
-    trial = raw.get("trial") or {}
-    if not isinstance(trial, dict) or set(trial) - {"mode", "cpus"}:
-        raise _fail(path, "trial", "expected {mode: serial|actors, cpus: n}")
-    trial_mode = trial.get("mode", "serial")
-    if trial_mode not in TRIAL_MODES:
-        raise _fail(path, "trial.mode", f"must be one of {', '.join(TRIAL_MODES)}, got {trial_mode!r}")
-    cpus = trial.get("cpus", 1.0)
-    if not isinstance(cpus, (int, float)) or isinstance(cpus, bool) or cpus <= 0:
-        raise _fail(path, "trial.cpus", f"must be > 0, got {cpus!r}")
+    validation, scene = _validation(path, raw, base_cfg)
+    metric = _metric(path, raw["metric"], base_cfg, scene)
+    scheduler, grace, factor = _scheduler(path, raw)
+    trial_mode, cpus = _trial(path, raw)
     seed = raw.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise _fail(path, "seed", f"must be an integer, got {seed!r}")
@@ -277,3 +206,111 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
         seed=seed,
         base_cfg=base_cfg,
     )
+
+
+def _read_sweep_file(path: Path) -> dict[str, Any]:
+    """The sweep file's mapping, with known keys only and the required ones present."""
+    try:
+        text = read_utf8(path)
+    except OSError as exc:
+        raise FileNotFoundError(f"{path}: cannot read sweep file ({exc.strerror})") from None
+    raw = yaml_load(text, str(path))
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping of sweep settings")
+    unknown = sorted(set(raw) - _KEYS)
+    if unknown:
+        raise _fail(path, unknown[0], f"unknown key; expected one of {', '.join(sorted(_KEYS))}")
+    for key in ("base", "space", "metric", "mode"):
+        if key not in raw:
+            raise _fail(path, key, "missing")
+    return raw
+
+
+def _base_config(path: Path, raw: dict[str, Any]) -> tuple[Path, list[str], ExperimentConfig]:
+    """The base training config file (resolved against the sweep file's folder), the shared overrides as
+    `key=value` strings, and the config they make."""
+    base = (path.parent / str(raw["base"])).resolve()
+    if not base.exists():
+        raise _fail(path, "base", f"no such training config {base}")
+    overrides_raw = raw.get("overrides") or {}
+    if not isinstance(overrides_raw, dict):
+        raise _fail(path, "overrides", "expected a mapping of config keys to values")
+    overrides = [f"{key}={_yaml_value(value)}" for key, value in overrides_raw.items()]
+    try:
+        base_cfg = load_config(base, overrides)
+    except ConfigError as exc:
+        raise _fail(path, "overrides", str(exc)) from None
+    return base, overrides, base_cfg
+
+
+def _space(path: Path, space_raw: Any, base: str, overrides: list[str]) -> tuple[Dimension, ...]:
+    """The search space, one `Dimension` per config key, in file order."""
+    if not isinstance(space_raw, dict) or not space_raw:
+        raise _fail(path, "space", "expected a non-empty mapping of config keys to distributions")
+    return tuple(_dimension(path, str(key), spec, base, overrides) for key, spec in space_raw.items())
+
+
+def _validation(path: Path, raw: dict[str, Any], base_cfg: ExperimentConfig) -> tuple[dict[str, Any], str | None]:
+    """The validation section (empty when absent) and its scene (None: no validation)."""
+    validation = raw.get("validation") or {}
+    if not isinstance(validation, dict) or set(validation) - {"scene", "num_pedestrians"}:
+        raise _fail(path, "validation", "expected {scene: <name>, num_pedestrians: <n>}")
+    scene = validation.get("scene")
+    if scene is not None and scene not in base_cfg.data.scenes:
+        raise _fail(path, "validation.scene", f"unknown scene {scene!r}; configured: {', '.join(base_cfg.data.scenes)}")
+    return validation, scene
+
+
+def _metric(path: Path, metric: Any, base_cfg: ExperimentConfig, scene: str | None) -> str:
+    """The metric to optimise: one the base config's algorithm logs, or a validation one with a scene."""
+    if not isinstance(metric, str) or not metric:
+        raise _fail(path, "metric", f"expected a metric name, got {metric!r}")
+    irl_only = ("feature_rmse", "reward_loss", "env_steps_per_reward_update", "rollout_success_rate")
+    if not metric.startswith("validation_") and metric not in TRAINING_METRICS:
+        raise _fail(
+            path,
+            "metric",
+            f"unknown metric {metric!r}; expected one of {', '.join(TRAINING_METRICS)} "
+            f"or validation_<{'|'.join(VALIDATION_METRICS)}>",
+        )
+    if metric in irl_only and base_cfg.train.algo == "sac_handcrafted":
+        raise _fail(path, "metric", f"{metric} is not logged by train.algo sac_handcrafted")
+    if metric.startswith("validation_"):
+        if scene is None:
+            raise _fail(path, "metric", f"{metric} needs a validation scene (validation.scene)")
+        if metric.removeprefix("validation_") not in VALIDATION_METRICS:
+            raise _fail(
+                path, "metric", f"unknown validation metric; expected validation_<{'|'.join(VALIDATION_METRICS)}>"
+            )
+    return metric
+
+
+def _scheduler(path: Path, raw: dict[str, Any]) -> tuple[str, int, int]:
+    """The scheduler section (a mapping or just its type): type, grace period and reduction factor."""
+    scheduler_raw = raw.get("scheduler", {"type": "fifo"})
+    if isinstance(scheduler_raw, str):
+        scheduler_raw = {"type": scheduler_raw}
+    if not isinstance(scheduler_raw, dict) or set(scheduler_raw) - {"type", "grace_period", "reduction_factor"}:
+        raise _fail(path, "scheduler", "expected {type: fifo|asha, grace_period: n, reduction_factor: n}")
+    scheduler = scheduler_raw.get("type", "fifo")
+    if scheduler not in SCHEDULERS:
+        raise _fail(path, "scheduler.type", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}")
+    grace = _positive_int(path, scheduler_raw, "grace_period", 1, "scheduler.")
+    factor = _positive_int(path, scheduler_raw, "reduction_factor", 2, "scheduler.")
+    if factor < 2:
+        raise _fail(path, "scheduler.reduction_factor", "must be >= 2")
+    return scheduler, grace, factor
+
+
+def _trial(path: Path, raw: dict[str, Any]) -> tuple[str, Any]:
+    """The trial section: how each trial runs and the CPUs a serial trial reserves."""
+    trial = raw.get("trial") or {}
+    if not isinstance(trial, dict) or set(trial) - {"mode", "cpus"}:
+        raise _fail(path, "trial", "expected {mode: serial|actors, cpus: n}")
+    trial_mode = trial.get("mode", "serial")
+    if trial_mode not in TRIAL_MODES:
+        raise _fail(path, "trial.mode", f"must be one of {', '.join(TRIAL_MODES)}, got {trial_mode!r}")
+    cpus = trial.get("cpus", 1.0)
+    if not isinstance(cpus, (int, float)) or isinstance(cpus, bool) or cpus <= 0:
+        raise _fail(path, "trial.cpus", f"must be > 0, got {cpus!r}")
+    return trial_mode, cpus

@@ -375,6 +375,32 @@ def _claims(summary: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
+    """report.md from the report dict; `figures` maps each figure's file to its title."""
+    lines = _header_lines(report)
+    for scene, methods in report["summary"].items():
+        lines += _scene_lines(scene, methods)
+    if report.get("reactive_crowd"):
+        lines += _reactive_crowd_lines(report["summary"], report["reactive_crowd"])
+    lines += _claim_lines(report["claims"])
+    if report["feature_rmse"]:
+        lines += _feature_rmse_lines(report["feature_rmse"])
+    lines += ["", "## Figures", ""]
+    for name, title in figures.items():
+        lines += [f"### {title}", "", f"![{title}]({name})", ""]
+    if report.get("video"):
+        video = report["video"]
+        lines += [
+            "## Episodes",
+            "",
+            f"[{video['file']}]({video['file']}): {video['scene']} pedestrians {video['pedestrians']}, "
+            "ground truth first, then each method's first seed (white circle: the true position).",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def _header_lines(report: dict[str, Any]) -> list[str]:
+    """Title, when and where, the command and commits, the table of methods and how to read the numbers."""
     lines = [
         "# ReplayIRL vs det-MEDIRL vs SAC: evaluation report",
         "",
@@ -398,71 +424,76 @@ def _markdown(report: dict[str, Any], figures: dict[str, str]) -> str:
         "that reached it.",
         "",
     ]
-    for scene, methods in report["summary"].items():
-        lines += [f"## {scene}", ""]
-        outcomes = "How the episodes ended (fractions of the episodes), and the closest approach to the goal:"
-        for caption, columns in ((None, METRIC_COLUMNS), (outcomes, OUTCOME_COLUMNS)):
-            if caption is not None:
-                lines += [caption, ""]
-            lines.append("| method | episodes | " + " | ".join(name for _, name, _ in columns) + " |")
-            lines.append("|---" * (len(columns) + 2) + "|")
-            for method, info in methods.items():
-                cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in columns]
-                lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
-            lines.append("")
-    if report.get("reactive_crowd"):
-        lines += [
-            "## Replay and reactive crowd side by side",
-            "",
-            "The same policies among the recorded crowd (replay, the paper's protocol) and among a crowd that "
-            "follows its recorded tracks and steps aside for the agent (`evaluate --crowd social_force`). "
-            "Crowd displacement: how far the agent pushed the other pedestrians off their recorded paths "
-            "(per episode, the mean over the pedestrians present of each one's largest displacement, and the "
-            "largest), and how many it pushed more than 0.1 m.",
-            "",
-        ]
-        crowd_columns = (*CROWD_METRIC_COLUMNS, *CROWD_COLUMNS)
-        for scene, methods in report["reactive_crowd"].items():
-            lines += [f"### {scene}", ""]
-            lines.append("| method | crowd | " + " | ".join(name for _, name, _ in crowd_columns) + " |")
-            lines.append("|---" * (len(crowd_columns) + 2) + "|")
-            for method, info in methods.items():
-                for crowd, stats in (("replay", report["summary"].get(scene, {}).get(method)), ("social force", info)):
-                    if stats is None:
-                        continue
-                    cells = [_cell(stats["metrics"][key], fmt) for key, _, fmt in crowd_columns]
-                    lines.append(f"| {LABELS[method]} | {crowd} | " + " | ".join(cells) + " |")
-            lines.append("")
-    lines += ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
-    for claim in report["claims"]:
+    return lines
+
+
+def _scene_lines(scene: str, methods: dict[str, Any]) -> list[str]:
+    """A scene's section: the metrics table, then the outcomes table, one row per method."""
+    lines = [f"## {scene}", ""]
+    outcomes = "How the episodes ended (fractions of the episodes), and the closest approach to the goal:"
+    for caption, columns in ((None, METRIC_COLUMNS), (outcomes, OUTCOME_COLUMNS)):
+        if caption is not None:
+            lines += [caption, ""]
+        lines.append("| method | episodes | " + " | ".join(name for _, name, _ in columns) + " |")
+        lines.append("|---" * (len(columns) + 2) + "|")
+        for method, info in methods.items():
+            cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in columns]
+            lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def _reactive_crowd_lines(summary: dict[str, Any], reactive: dict[str, Any]) -> list[str]:
+    """Per scene, each method among the replay crowd (`summary`) and among the social-force one (`reactive`)."""
+    lines = [
+        "## Replay and reactive crowd side by side",
+        "",
+        "The same policies among the recorded crowd (replay, the paper's protocol) and among a crowd that "
+        "follows its recorded tracks and steps aside for the agent (`evaluate --crowd social_force`). "
+        "Crowd displacement: how far the agent pushed the other pedestrians off their recorded paths "
+        "(per episode, the mean over the pedestrians present of each one's largest displacement, and the "
+        "largest), and how many it pushed more than 0.1 m.",
+        "",
+    ]
+    crowd_columns = (*CROWD_METRIC_COLUMNS, *CROWD_COLUMNS)
+    for scene, methods in reactive.items():
+        lines += [f"### {scene}", ""]
+        lines.append("| method | crowd | " + " | ".join(name for _, name, _ in crowd_columns) + " |")
+        lines.append("|---" * (len(crowd_columns) + 2) + "|")
+        for method, info in methods.items():
+            for crowd, stats in (("replay", summary.get(scene, {}).get(method)), ("social force", info)):
+                if stats is None:
+                    continue
+                cells = [_cell(stats["metrics"][key], fmt) for key, _, fmt in crowd_columns]
+                lines.append(f"| {LABELS[method]} | {crowd} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def _claim_lines(claims: list[dict[str, Any]]) -> list[str]:
+    """The table of the paper's claims (see `_claims`) and whether each holds."""
+    lines = ["## The paper's claims on these runs", "", "| scene | claim | values | holds |", "|---|---|---|---|"]
+    for claim in claims:
         values = ", ".join(f"{v:.3g}" for v in claim["values"].values())
         verdict = {True: "yes", False: "no", None: "n/a"}[claim["holds"]]
         lines.append(f"| {claim['scene']} | {claim['metric']}: {claim['claim']} | {values} | {verdict} |")
-    if report["feature_rmse"]:
-        lines += ["", "Final smoothed feature RMSE:"]
-        for method, final in report["feature_rmse"].items():
-            level = final["levels_off_env_steps"]
-            lines.append(
-                f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:,.0f} env steps; "
-                + (
-                    f"90 % of its improvement made by {level:,.0f} env steps"
-                    if level is not None and np.isfinite(level)
-                    else "it did not improve"
-                )
+    return lines
+
+
+def _feature_rmse_lines(finals: dict[str, Any]) -> list[str]:
+    """Each IRL method's final smoothed feature RMSE and when it levelled off (see `plot_feature_rmse`)."""
+    lines = ["", "Final smoothed feature RMSE:"]
+    for method, final in finals.items():
+        level = final["levels_off_env_steps"]
+        lines.append(
+            f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:,.0f} env steps; "
+            + (
+                f"90 % of its improvement made by {level:,.0f} env steps"
+                if level is not None and np.isfinite(level)
+                else "it did not improve"
             )
-    lines += ["", "## Figures", ""]
-    for name, title in figures.items():
-        lines += [f"### {title}", "", f"![{title}]({name})", ""]
-    if report.get("video"):
-        video = report["video"]
-        lines += [
-            "## Episodes",
-            "",
-            f"[{video['file']}]({video['file']}): {video['scene']} pedestrians {video['pedestrians']}, "
-            "ground truth first, then each method's first seed (white circle: the true position).",
-            "",
-        ]
-    return "\n".join(lines)
+        )
+    return lines
 
 
 def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None, video: bool = True) -> dict[str, Any]:

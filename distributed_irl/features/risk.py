@@ -286,28 +286,10 @@ def risk_features(
     # geometric step is one numpy call on (B,) or (K,) arrays.
     pos = _as_complex(agent_pos)
     disp = pos - _as_complex(agent_prev_pos)
-    disp_len = np.abs(disp)
     to_goal = _as_complex(goal) - pos
     heading_dir = np.exp(1j * agent_heading)
-    binned = np.empty((3, num_envs))  # heading error, heading change, speed; see `_Constants.edges`
-
-    # 1. Heading error: |angle of to_goal * conj(motion)|, the motion being the heading when the
-    #    agent did not move. A goal exactly on the agent gives angle 0 (bin 0), as in the original.
-    motion = np.where(disp_len > _EPS_M, disp, heading_dir)
-    rel_goal = to_goal * motion.conj()
-    np.abs(np.arctan2(rel_goal.imag, rel_goal.real + 0.0), out=binned[0])
-    binned[0] += _ERROR_SHIFT
-    # 2. Goal direction relative to the heading snapped to k * 45 degrees (a zero vector: forward).
-    snapped = np.rint(agent_heading * _FOUR_OVER_PI).astype(np.intp) & 7
-    goal_j = _octant_j(to_goal * _SNAPPED_ROTATION[snapped])
-    flat[row_start + _GOAL_COLUMN_OF_J[goal_j]] = 1.0
-    # 3. Heading change: the nearest centre to the unsigned angle between the headings is the
-    #    number of midpoints that angle exceeds; compared on cosines, no wrapping is needed.
-    np.cos(agent_heading - agent_prev_heading, out=binned[1])
-    np.subtract(_CHANGE_SHIFT, binned[1], out=binned[1])
-    # 6. Speed: floor(speed / width) clipped to the last bin = the number of inner edges <= speed.
-    np.divide(disp_len, dt, out=binned[2])
-    columns = const.edges.searchsorted(binned, side="right")
+    flat[row_start + _goal_direction_columns(to_goal, agent_heading)] = 1.0
+    columns = _binned_columns(const, num_envs, disp, to_goal, heading_dir, agent_heading, agent_prev_heading, dt)
     columns += block_start
     flat[columns] = 1.0
 
@@ -324,6 +306,51 @@ def risk_features(
     dist = dist.ravel()[kept]
     # u = v_ped - v_agent, the pedestrian's velocity relative to the agent.
     u = _as_complex(ped_vel).ravel()[kept] - (disp / dt)[env]
+    level = _risk_levels(const, u, d, dist)
+    _set_pedestrian_bits(flat, const, row_start, sector_start, env, d, dist, level, heading_dir)
+    return out
+
+
+def _goal_direction_columns(to_goal: np.ndarray, agent_heading: np.ndarray) -> np.ndarray:
+    """(B,) column of the goal direction relative to the heading snapped to k * 45 degrees (a zero
+    vector: forward), within its row."""
+    snapped = np.rint(agent_heading * _FOUR_OVER_PI).astype(np.intp) & 7
+    goal_j = _octant_j(to_goal * _SNAPPED_ROTATION[snapped])
+    return _GOAL_COLUMN_OF_J[goal_j]
+
+
+def _binned_columns(
+    const: _Constants,
+    num_envs: int,
+    disp: np.ndarray,
+    to_goal: np.ndarray,
+    heading_dir: np.ndarray,
+    agent_heading: np.ndarray,
+    agent_prev_heading: np.ndarray,
+    dt: float,
+) -> np.ndarray:
+    """(3, B) `searchsorted` counts over `const.edges` of the heading error, heading change and
+    speed; `_offsets`' block starts turn them into flat columns."""
+    binned = np.empty((3, num_envs))  # heading error, heading change, speed; see `_Constants.edges`
+    # 1. Heading error: |angle of to_goal * conj(motion)|, the motion being the heading when the
+    #    agent did not move. A goal exactly on the agent gives angle 0 (bin 0), as in the original.
+    disp_len = np.abs(disp)
+    motion = np.where(disp_len > _EPS_M, disp, heading_dir)
+    rel_goal = to_goal * motion.conj()
+    np.abs(np.arctan2(rel_goal.imag, rel_goal.real + 0.0), out=binned[0])
+    binned[0] += _ERROR_SHIFT
+    # 3. Heading change: the nearest centre to the unsigned angle between the headings is the
+    #    number of midpoints that angle exceeds; compared on cosines, no wrapping is needed.
+    np.cos(agent_heading - agent_prev_heading, out=binned[1])
+    np.subtract(_CHANGE_SHIFT, binned[1], out=binned[1])
+    # 6. Speed: floor(speed / width) clipped to the last bin = the number of inner edges <= speed.
+    np.divide(disp_len, dt, out=binned[2])
+    return const.edges.searchsorted(binned, side="right")
+
+
+def _risk_levels(const: _Constants, u: np.ndarray, d: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(K,) risk level of each kept pedestrian (0 low, 1 medium, 2 high) from its velocity relative
+    to the agent `u`, `d` = p_agent - p_ped and `dist` = |d|."""
     ud = u * d.conj()  # real: u . d (> 0 <=> phi < pi/2, closing in); imag: d x u = -(u x d)
     # The dot product carries a tiny positive bias, so that u = 0 or d = 0 (phi undefined; the
     # original's angle function returns 0 there) reads as phi = 0: closing with zero miss
@@ -336,14 +363,28 @@ def risk_features(
     else:
         # |d| |tan(phi)| = |d| |u x d| / (u . d) < tau; false whenever u . d <= 0.
         high = np.abs(ud.imag) * dist < const.tau * dot
-    level = np.add(closing, high, dtype=np.intp)  # 0 low, 1 medium, 2 high
+    return np.add(closing, high, dtype=np.intp)
 
+
+def _set_pedestrian_bits(
+    flat: np.ndarray,
+    const: _Constants,
+    row_start: np.ndarray,
+    sector_start: np.ndarray,
+    env: np.ndarray,
+    d: np.ndarray,
+    dist: np.ndarray,
+    level: np.ndarray,
+    heading_dir: np.ndarray,
+) -> None:
+    """Set the risk, intimate and contact bits in `flat` (the (B, dim) output, raveled) of the kept
+    pedestrians, the K entries of `env` (their row), `d`, `dist` and `level`."""
     # Sector k of p_ped - p_agent = -d relative to the exact heading, + 8 in the outer ring; the
     # sector's level is the maximum over its pedestrians (an empty sector stays low).
     j = _octant_j(d * (heading_dir.conj() * _SECTOR_ROTATION)[env])
     sector = env * _NUM_SECTORS + _DIRECTION_OF_J[j]
     sector += (dist > const.inner) * 8
-    sector_level = np.zeros(num_envs * _NUM_SECTORS, dtype=np.intp)
+    sector_level = np.zeros(len(row_start) * _NUM_SECTORS, dtype=np.intp)
     np.maximum.at(sector_level, sector, level)
     sector_level += sector_start
     flat[sector_level] = 1.0
@@ -355,4 +396,3 @@ def risk_features(
         contact = dist < const.contact
         if np.count_nonzero(contact):
             flat[(row_start[env] + (const.dim - 8) + _DIRECTION_OF_J[j])[contact]] = 1.0
-    return out

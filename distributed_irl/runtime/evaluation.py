@@ -53,6 +53,13 @@ class _Run(NamedTuple):
     """Runs with the same env, feature and data config share one ground truth and one actor pool."""
 
 
+_Group = tuple[str, int | None, str]
+"""What a task evaluates: (env key, run index or None for the ground truth, scene)."""
+
+_Task = tuple[_Group, np.ndarray]
+"""A group and a chunk of its pedestrians."""
+
+
 def evaluate_runs(
     run_dirs: list[Path],
     scenes: list[str],
@@ -86,110 +93,145 @@ def _evaluate(
     progress: bool,
     crowd: str,
 ) -> list[dict[str, Any]]:
-    runs = []
-    for run_dir in run_dirs:
-        cfg = load_run_config(run_dir)  # first: a folder that is not a run is named as such
-        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, crowd=crowd))
-        unknown = [s for s in scenes if s not in cfg.data.scenes]
-        if unknown:
-            raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
-        folder = checkpoint_folder(run_dir, checkpoint)
-        _, policy = load_policy(run_dir, folder)
-        env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
-        runs.append(_Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key))
+    """Evaluate every run (see `evaluate_runs`) and write its eval folder; the summaries in order."""
+    runs = [_load_run(run_dir, scenes, checkpoint, crowd) for run_dir in run_dirs]
     first_cfg = runs[0].cfg
     started = connect(first_cfg, mode)
     try:
-        workers = num_workers or first_cfg.runtime.num_rollout_workers
-        pools: dict[str, list[Any]] = {}
-        for run in runs:
-            if run.env_key not in pools:
-                cfg = run.cfg
-                remote = ray.remote(num_cpus=cfg.runtime.worker_cpus)(Evaluator)
-                pools[run.env_key] = [
-                    remote.remote(cfg.env, cfg.features, cfg.data, scenes, cfg.train.torch_threads)
-                    for _ in range(workers)
-                ]
-        sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
-        # Tasks: (env key, run index or None for the ground truth, scene) and a chunk of pedestrians.
-        tasks: list[tuple[tuple[str, int | None, str], np.ndarray]] = []
-        for key in pools:
-            for index in [None, *(i for i, run in enumerate(runs) if run.env_key == key)]:
-                for scene in scenes:
-                    everyone = np.arange(sizes[key][scene])
-                    tasks.extend(
-                        ((key, index, scene), chunk)
-                        for chunk in np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
-                    )
-        pending: dict[Any, int] = {}
-        for number, ((key, index, scene), chunk) in enumerate(tasks):
-            pool = pools[key]
-            spec = None if index is None else runs[index].policy
-            pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
-        results: dict[int, dict[str, np.ndarray]] = {}
-        with tqdm(
-            total=sum(len(chunk) for _, chunk in tasks), desc="evaluate", unit="episode", disable=not progress
-        ) as bar:
-            while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
-                number = pending.pop(done[0])
-                results[number] = ray.get(done[0])
-                bar.update(len(tasks[number][1]))
+        pools = _start_pools(runs, scenes, num_workers or first_cfg.runtime.num_rollout_workers)
+        tasks = _tasks(runs, pools, scenes)
+        results = _run_tasks(runs, pools, tasks, progress)
         for pool in pools.values():
             for actor in pool:
                 ray.kill(actor)
     finally:
         if started:
             ray.shutdown()
+    joined = _join_chunks(tasks, results)
+    summaries = []
+    for index, run in enumerate(runs):
+        tables, summary = _run_evaluation(index, run, scenes, joined, crowd)
+        _store_evaluation(run.dir / "eval", tables, summary, crowd)
+        summaries.append(summary)
+    return summaries
 
-    # The chunks of each (env key, run or ground truth, scene), joined in pedestrian order.
-    parts: dict[tuple[str, int | None, str], list[dict[str, np.ndarray]]] = {}
+
+def _load_run(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: str) -> _Run:
+    """The run in `run_dir` set in `crowd`, with the policy of its `checkpoint`; `scenes` must be configured."""
+    cfg = load_run_config(run_dir)  # first: a folder that is not a run is named as such
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, crowd=crowd))
+    unknown = [s for s in scenes if s not in cfg.data.scenes]
+    if unknown:
+        raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
+    folder = checkpoint_folder(run_dir, checkpoint)
+    _, policy = load_policy(run_dir, folder)
+    env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
+    return _Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key)
+
+
+def _start_pools(runs: list[_Run], scenes: list[str], workers: int) -> dict[str, list[Any]]:
+    """`workers` Evaluator actors per distinct env key, built from the first run with that key."""
+    pools: dict[str, list[Any]] = {}
+    for run in runs:
+        if run.env_key not in pools:
+            cfg = run.cfg
+            remote = ray.remote(num_cpus=cfg.runtime.worker_cpus)(Evaluator)
+            pools[run.env_key] = [
+                remote.remote(cfg.env, cfg.features, cfg.data, scenes, cfg.train.torch_threads) for _ in range(workers)
+            ]
+    return pools
+
+
+def _tasks(runs: list[_Run], pools: dict[str, list[Any]], scenes: list[str]) -> list[_Task]:
+    """Every pedestrian of every scene, for the ground truth and each run of each pool, in chunks."""
+    sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
+    tasks: list[_Task] = []
+    for key in pools:
+        for index in [None, *(i for i, run in enumerate(runs) if run.env_key == key)]:
+            for scene in scenes:
+                everyone = np.arange(sizes[key][scene])
+                tasks.extend(
+                    ((key, index, scene), chunk)
+                    for chunk in np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
+                )
+    return tasks
+
+
+def _run_tasks(
+    runs: list[_Run], pools: dict[str, list[Any]], tasks: list[_Task], progress: bool
+) -> dict[int, dict[str, np.ndarray]]:
+    """Each task's result by its number, the tasks spread round-robin over their pool's actors."""
+    pending: dict[Any, int] = {}
+    for number, ((key, index, scene), chunk) in enumerate(tasks):
+        pool = pools[key]
+        spec = None if index is None else runs[index].policy
+        pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
+    results: dict[int, dict[str, np.ndarray]] = {}
+    with tqdm(
+        total=sum(len(chunk) for _, chunk in tasks), desc="evaluate", unit="episode", disable=not progress
+    ) as bar:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            number = pending.pop(done[0])
+            results[number] = ray.get(done[0])
+            bar.update(len(tasks[number][1]))
+    return results
+
+
+def _join_chunks(tasks: list[_Task], results: dict[int, dict[str, np.ndarray]]) -> dict[_Group, dict[str, np.ndarray]]:
+    """The chunks of each group, joined in pedestrian order."""
+    parts: dict[_Group, list[dict[str, np.ndarray]]] = {}
     for number, (group, _) in enumerate(tasks):
         parts.setdefault(group, []).append(results[number])
-    joined = {
+    return {
         group: {name: np.concatenate([c[name] for c in chunks]) for name in chunks[0]}
         for group, chunks in parts.items()
     }
 
-    summaries = []
-    for index, run in enumerate(runs):
-        tables = []
-        summary: dict[str, Any] = {
-            "run_dir": str(run.dir),
-            "algo": run.cfg.train.algo,
-            "seed": run.cfg.seed,
-            "checkpoint": run.checkpoint.name,
-            "crowd": crowd,
-            "scenes": {},
-        }
-        for scene in scenes:
-            for method, who in ((run.cfg.train.algo, index), (GROUND_TRUTH, None)):
-                columns = joined[(run.env_key, who, scene)]
-                tables.append(
-                    metrics_table(
-                        columns,
-                        run=run.dir.name,
-                        method=method,
-                        seed=run.cfg.seed if who is not None else -1,
-                        checkpoint=run.checkpoint.name,
-                        scene=scene,
-                        crowd=crowd,
-                    )
+
+def _run_evaluation(
+    index: int, run: _Run, scenes: list[str], joined: dict[_Group, dict[str, np.ndarray]], crowd: str
+) -> tuple[list[pa.Table], dict[str, Any]]:
+    """The episode tables of run number `index` and of its ground truth, and the run's summary."""
+    tables = []
+    summary: dict[str, Any] = {
+        "run_dir": str(run.dir),
+        "algo": run.cfg.train.algo,
+        "seed": run.cfg.seed,
+        "checkpoint": run.checkpoint.name,
+        "crowd": crowd,
+        "scenes": {},
+    }
+    for scene in scenes:
+        for method, who in ((run.cfg.train.algo, index), (GROUND_TRUTH, None)):
+            columns = joined[(run.env_key, who, scene)]
+            tables.append(
+                metrics_table(
+                    columns,
+                    run=run.dir.name,
+                    method=method,
+                    seed=run.cfg.seed if who is not None else -1,
+                    checkpoint=run.checkpoint.name,
+                    scene=scene,
+                    crowd=crowd,
                 )
-                summary["scenes"].setdefault(scene, {})[method] = {
-                    "episodes": len(columns["pedestrian"]),
-                    **seed_means(columns),
-                }
-        out = run.dir / "eval"
-        out.mkdir(exist_ok=True)
-        table, summaries_by_crowd = read_evaluation(out)
-        if table is not None:  # keep the other crowds' rows
-            tables.insert(0, table.filter(pc.not_equal(table["crowd"], pa.scalar(crowd))))
-        write_table(tables, out / "episodes.parquet")
-        summaries_by_crowd[crowd] = summary
-        write_text_atomic(out / "summary.json", json.dumps(json_safe(summaries_by_crowd), indent=2) + "\n")
-        summaries.append(summary)
-    return summaries
+            )
+            summary["scenes"].setdefault(scene, {})[method] = {
+                "episodes": len(columns["pedestrian"]),
+                **seed_means(columns),
+            }
+    return tables, summary
+
+
+def _store_evaluation(out: Path, tables: list[pa.Table], summary: dict[str, Any], crowd: str) -> None:
+    """Write `crowd`'s tables and summary into the eval folder `out`, keeping the other crowds' rows and summaries."""
+    out.mkdir(exist_ok=True)
+    table, summaries_by_crowd = read_evaluation(out)
+    if table is not None:  # keep the other crowds' rows
+        tables.insert(0, table.filter(pc.not_equal(table["crowd"], pa.scalar(crowd))))
+    write_table(tables, out / "episodes.parquet")
+    summaries_by_crowd[crowd] = summary
+    write_text_atomic(out / "summary.json", json.dumps(json_safe(summaries_by_crowd), indent=2) + "\n")
 
 
 def _current_summary(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: str) -> dict[str, Any] | None:
