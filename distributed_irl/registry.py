@@ -8,6 +8,9 @@ is one call from anywhere before the config is loaded:
     from distributed_irl.registry import OBJECTIVES
     OBJECTIVES.register("my_irl", MyObjective)
 
+A crowd entry is a `CrowdModel` class, or any callable of the scene and the env config that returns
+one (`envs.crowds.CrowdFactory`).
+
 A Ray run carries the entries the config names that are not built-ins to its actors (`plugins`),
 so an objective or crowd defined in a script or a test trains in local and cluster mode too.
 """

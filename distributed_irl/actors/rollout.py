@@ -12,7 +12,7 @@ import torch
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
-from distributed_irl.envs.dynamics import CrowdState
+from distributed_irl.envs.dynamics import state_arrays
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
 from distributed_irl.nets.mlp import load_numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
@@ -143,9 +143,7 @@ class RolloutWorker:
         """Env state, RNGs and episode bookkeeping, so a restored worker continues exactly (serial mode)."""
         assert self.env.state is not None
         return {
-            "env_state": {
-                name: torch.as_tensor(getattr(self.env.state, name)) for name in CrowdState.__dataclass_fields__
-            },
+            "env_state": {name: torch.as_tensor(array) for name, array in state_arrays(self.env.state).items()},
             "env_rngs": [rng.bit_generator.state for rng in self.env.rngs],
             "obs": torch.as_tensor(self.obs),
             "action_rng": self.action_rng.bit_generator.state,
@@ -159,10 +157,9 @@ class RolloutWorker:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        saved = {name: value.numpy().copy() for name, value in state["env_state"].items()}
-        # A checkpoint from before the reactive crowd holds no crowd fields: its crowd was the replay.
-        fresh = self.env.core.empty_crowd(len(saved["frame"]))
-        self.env.state = CrowdState(**{**fresh, **saved})
+        self.env.state = self.env.core.restore(
+            {name: value.numpy().copy() for name, value in state["env_state"].items()}
+        )
         for rng, saved in zip(self.env.rngs, state["env_rngs"], strict=True):
             rng.bit_generator.state = saved
         self.obs = state["obs"].numpy().copy()

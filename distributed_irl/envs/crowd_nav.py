@@ -53,8 +53,9 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
     The scene's pedestrians (discs of 0.2 m diameter) are replayed from the data at 25 fps. At
     reset one pedestrian is removed for the episode and the agent takes its place: its first
     position and frame, heading along its initial direction of motion, with its last position as
-    the goal. The other pedestrians appear and disappear as in the data and do not react, unless
-    `env_cfg.crowd` is "social_force": then they step aside for the agent (`CrowdCore.move_crowd`).
+    the goal. The other pedestrians appear and disappear as in the data and move as the crowd model
+    `env_cfg.crowd` names (`envs.crowds`): in "replay" they do not react, in "social_force" they step
+    aside for the agent.
 
     ## Action Space
     `Box(-1, 1, (2,), float32)`:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -13,17 +12,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.crowd_nav import make_core
-from distributed_irl.envs.dynamics import CrowdState, Observation
+from distributed_irl.envs.dynamics import CrowdState, Observation, state_arrays, state_from_arrays
 
 
 def _take(state: CrowdState, index: np.ndarray, source: CrowdState) -> CrowdState:
     """`state` with the episodes at `index` replaced by those of `source` (same length as index)."""
-    fields = {}
-    for f in dataclasses.fields(CrowdState):
-        array = getattr(state, f.name).copy()
-        array[index] = getattr(source, f.name)
-        fields[f.name] = array
-    return CrowdState(**fields)
+    arrays = state_arrays(state)
+    for name, rows in state_arrays(source).items():
+        arrays[name] = arrays[name].copy()
+        arrays[name][index] = rows
+    return state_from_arrays(arrays)
 
 
 class CrowdNavVectorEnv(VectorEnv):

@@ -102,7 +102,7 @@ def expert_state(core: CrowdCore, pedestrian: int, max_steps: int) -> CrowdState
         goal=np.repeat(core.goal_pos[pedestrian][None], steps, axis=0),
         end_frame=np.full(steps, core.end_frame[pedestrian]),
         num_collisions=np.zeros(steps, dtype=np.int64),
-        **core.empty_crowd(steps),
+        crowd=core.crowd.reset(np.full(steps, pedestrian, dtype=np.int64), frames),
     )
 
 

@@ -1,22 +1,23 @@
 """The batched crowd simulator core shared by the single and the vector env (pure numpy).
 
-One `CrowdCore` per scene holds the replayed pedestrians; `CrowdState` holds B episodes as
-arrays with a leading episode axis. `step_state` is the deterministic kinematics; everything the
-envs return (features, reward, termination, evaluation info) comes from `CrowdCore.observe`.
-No ray, no torch, no I/O.
+One `CrowdCore` per scene holds the recorded pedestrians and the crowd model that moves them
+(`env.crowd`, `envs.crowds`); `CrowdState` holds B episodes as arrays with a leading episode axis.
+`step_state` is the agent's deterministic kinematics; everything the envs return (features, reward,
+termination, evaluation info) comes from `CrowdCore.observe`. No ray, no torch, no I/O.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from distributed_irl.config import EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
+from distributed_irl.envs.crowds import CrowdArrays, CrowdModel, recorded_crowd
 from distributed_irl.envs.reward import handcrafted_reward
-from distributed_irl.envs.social_force import anisotropy, elliptical_repulsion
 from distributed_irl.features.risk import feature_dim, risk_features
+from distributed_irl.registry import CROWDS
 
 INTIMATE_DISTANCE_M = 0.5
 """Hall's intimate zone [0, 0.5] m, used by the intrusion counts."""
@@ -24,11 +25,8 @@ PERSONAL_DISTANCE_M = 1.2
 """Hall's personal zone (0.5, 1.2] m."""
 STILL_DISTANCE_M = 1e-4
 """A step shorter than this (metres) keeps the previous heading, for the tracker and the experts alike."""
-_OFF_TRACK_M = 1e-3
-"""A pedestrian closer to its recorded track than this changes no neighbour's force (below a millimetre, the
-change is lost in the data's own noise), and skipping it keeps the pair count small."""
-CROWD_FIELDS = ("crowd_offset", "crowd_velocity_offset", "crowd_displacement_max")
-"""The `CrowdState` fields of the reacting crowd."""
+CROWD_PREFIX = "crowd_"
+"""`state_arrays` names the crowd model's arrays with this prefix (no agent field starts with it)."""
 _MIN_HEADING_TRAVEL_M = 0.05
 """A pedestrian's initial heading is the direction to where it first gets this far from its start."""
 
@@ -60,13 +58,20 @@ class CrowdState:
     """(B,) int64 last frame with data for this episode; reaching it truncates."""
     num_collisions: np.ndarray
     """(B,) int64 steps so far that began in collision."""
-    crowd_offset: np.ndarray
-    """(B, C, 2) float64 how far each of the scene's pedestrians is off its recorded position. C is the scene's
-    pedestrian count in a social-force crowd and 0 in replay (where nobody leaves its track)."""
-    crowd_velocity_offset: np.ndarray
-    """(B, C, 2) float64 each pedestrian's velocity minus its recorded velocity."""
-    crowd_displacement_max: np.ndarray
-    """(B, C) float64 the largest |crowd_offset| of each pedestrian so far in the episode."""
+    crowd: CrowdArrays
+    """The crowd model's own state (`CrowdModel`): named arrays, each with the leading episode axis."""
+
+
+def state_arrays(state: CrowdState) -> dict[str, np.ndarray]:
+    """Every array of `state` by name, the crowd's prefixed `CROWD_PREFIX` (a checkpoint's `env_state`)."""
+    arrays = {f.name: getattr(state, f.name) for f in fields(CrowdState) if f.name != "crowd"}
+    return {**arrays, **{CROWD_PREFIX + name: array for name, array in state.crowd.items()}}
+
+
+def state_from_arrays(arrays: dict[str, np.ndarray]) -> CrowdState:
+    """The state whose `state_arrays` are `arrays`."""
+    crowd = {name[len(CROWD_PREFIX) :]: array for name, array in arrays.items() if name.startswith(CROWD_PREFIX)}
+    return CrowdState(**{name: a for name, a in arrays.items() if not name.startswith(CROWD_PREFIX)}, crowd=crowd)
 
 
 @dataclass(frozen=True)
@@ -100,17 +105,15 @@ class Observation:
 
 
 def step_state(
-    state: CrowdState, action: np.ndarray, cfg: EnvConfig, dt: float, crowd: dict[str, np.ndarray] | None = None
+    state: CrowdState, action: np.ndarray, cfg: EnvConfig, dt: float, crowd: CrowdArrays | None = None
 ) -> CrowdState:
     """Deterministic unicycle kinematics: the heading turns first, then the agent moves along it.
 
     Args:
         action: (B, 2) in [-1, 1] (clipped): target forward speed (-1 -> 0, 1 -> max_speed_mps)
             and heading rate (-1 -> -max, 1 -> +max rad/s).
-        crowd: the crowd fields one step on (`CrowdCore.move_crowd`); None keeps them (replay).
+        crowd: the crowd's state one step on (`CrowdModel.step`); None keeps `state.crowd`.
     """
-    if crowd is None:
-        crowd = {name: getattr(state, name) for name in CROWD_FIELDS}
     action = np.clip(action, -1.0, 1.0)
     distance = (action[:, 0] + 1.0) * (0.5 * cfg.max_speed_mps * dt)
     heading = state.heading + action[:, 1] * (cfg.max_heading_rate_rad_s * dt)
@@ -129,7 +132,7 @@ def step_state(
         goal=state.goal,
         end_frame=state.end_frame,
         num_collisions=state.num_collisions.copy(),
-        **crowd,
+        crowd=state.crowd if crowd is None else crowd,
     )
 
 
@@ -141,39 +144,10 @@ def _initial_heading(positions: np.ndarray) -> float:
     return float(np.arctan2(delta[1], delta[0])) if np.any(delta) else 0.0
 
 
-def _excess(force: np.ndarray, baseline: np.ndarray, floor: float = 0.0) -> np.ndarray:
-    """(K, 2) `force` with its strength less `baseline`'s, down to `floor` (below 0 the force turns around)."""
-    strength = np.hypot(force[:, 0], force[:, 1])
-    excess = np.maximum(strength - np.hypot(baseline[:, 0], baseline[:, 1]), floor)
-    return force * (excess / np.maximum(strength, 1e-12))[:, None]
-
-
-def _pairs_with(
-    off_track: np.ndarray, episode: np.ndarray, index: np.ndarray, pos: np.ndarray, cutoff_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(subject, source) flat entries of the ordered pairs of present pedestrians of one episode whose subject is
-    off its track and closer to the source than `cutoff_m`.
-
-    Args:
-        off_track: (M,) flat entries of the pedestrians off their tracks.
-        episode: (S,) each flat entry's episode.
-        index: (B, N) the flat entry of each slot, -1 where nobody is present.
-        pos: (S, 2) positions of the flat entries.
-    """
-    candidate = index[episode[off_track]]  # (M, N): everyone in the subject's episode
-    present = candidate >= 0
-    candidate = np.where(present, candidate, 0)
-    x, y = pos[:, 0], pos[:, 1]
-    near = (x[candidate] - x[off_track][:, None]) ** 2 + (y[candidate] - y[off_track][:, None]) ** 2 <= cutoff_m**2
-    near &= present & (candidate != off_track[:, None])
-    pair, column = np.nonzero(near)
-    return off_track[pair], candidate[pair, column]
-
-
 class CrowdCore:
-    """A scene's pedestrians replayed frame by frame, with one of them replaced by the agent.
+    """A scene's pedestrians frame by frame, with one of them replaced by the agent.
 
-    With `env.crowd: social_force` the others react to the agent (`move_crowd`); in replay they do not.
+    The others move as the crowd model `env.crowd` names (`registry.CROWDS`) has them, built once here.
 
     `end_on_collision` (the training workers pass `env.end_on_collision`) ends an episode at its first
     collision; every other user of the core (evaluation, renders, demonstrations) runs past collisions.
@@ -197,17 +171,7 @@ class CrowdCore:
         )
         self.end_frame = np.minimum(scene.data_end_frames, scene.num_frames - 1)
         self.pedestrian_radius = 0.5 * env_cfg.pedestrian_diameter_m
-        self.reactive = env_cfg.crowd == "social_force"
-        self.crowd_width = scene.num_pedestrians if self.reactive else 0
-        """C of the state's crowd arrays."""
-
-    def empty_crowd(self, num: int) -> dict[str, np.ndarray]:
-        """The crowd fields of B = `num` fresh episodes: everyone on its recorded track."""
-        return {
-            "crowd_offset": np.zeros((num, self.crowd_width, 2)),
-            "crowd_velocity_offset": np.zeros((num, self.crowd_width, 2)),
-            "crowd_displacement_max": np.zeros((num, self.crowd_width)),
-        }
+        self.crowd: CrowdModel = CROWDS.get(env_cfg.crowd)(scene, env_cfg)
 
     def reset(self, pedestrians: np.ndarray) -> tuple[CrowdState, Observation]:
         """Start B episodes, one replacing each given pedestrian at its first frame and position."""
@@ -215,9 +179,10 @@ class CrowdCore:
         num = len(pedestrians)
         heading = self.start_heading[pedestrians]
         pos = self.start_pos[pedestrians]
+        frame = self.scene.start_frames[pedestrians].copy()
         state = CrowdState(
             pedestrian=pedestrians,
-            frame=self.scene.start_frames[pedestrians].copy(),
+            frame=frame,
             step=np.zeros(num, dtype=np.int64),
             pos=pos.copy(),
             prev_pos=pos.copy(),
@@ -226,130 +191,35 @@ class CrowdCore:
             goal=self.goal_pos[pedestrians].copy(),
             end_frame=self.end_frame[pedestrians],
             num_collisions=np.zeros(num, dtype=np.int64),
-            **self.empty_crowd(num),
+            crowd=self.crowd.reset(pedestrians, frame),
         )
         return state, self.observe(state, at_reset=True)
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> CrowdState:
+        """The state whose `state_arrays` a checkpoint holds, with the crowd arrays this core's model keeps: one
+        the checkpoint lacks starts as in a fresh episode, one the model does not keep is dropped (such as the
+        social-force arrays of width 0 in a replay checkpoint)."""
+        state = state_from_arrays(arrays)
+        fresh = self.crowd.reset(state.pedestrian, state.frame)
+        crowd = {name: state.crowd.get(name, array) for name, array in fresh.items()}
+        return replace(state, crowd=crowd)
 
     def step(self, state: CrowdState, action: np.ndarray) -> tuple[CrowdState, Observation]:
         """One simulator step of every episode: the agent's kinematics and the crowd's, then the new observation."""
         action = np.asarray(action, dtype=np.float64).reshape(len(state.frame), 2)
-        moved = step_state(state, action, self.env_cfg, self.dt, self.move_crowd(state) if self.reactive else None)
+        moved = step_state(state, action, self.env_cfg, self.dt, self.crowd.step(state))
         obs = self.observe(moved)
         moved.num_collisions[:] += obs.collision  # the state was created by step_state above
         return moved, obs
 
-    def present_rows(self, frame: np.ndarray, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Sample rows (B, N) of everyone present at each frame and their mask (B, N).
-
-        N is the largest head count among the B frames; `exclude` (B,) removes the replaced pedestrian.
-        """
-        scene = self.scene
-        first = scene.frame_offsets[frame]
-        counts = scene.frame_offsets[frame + 1] - first
-        width = int(counts.max()) if len(counts) else 0
-        slot = np.arange(width)
-        mask = slot[None, :] < counts[:, None]
-        rows = scene.frame_order[np.minimum(first[:, None] + slot[None, :], len(scene.frame_order) - 1)]
-        mask &= scene.sample_pedestrian[rows] != exclude[:, None]
-        return rows, mask
-
     def pedestrians_at(self, frame: np.ndarray, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Recorded positions (B, N, 2), velocities (B, N, 2) and presence mask (B, N) of everyone at each frame."""
-        rows, mask = self.present_rows(frame, exclude)
-        return self.scene.positions[rows], self.scene.velocities[rows], mask
+        return recorded_crowd(self.scene, frame, exclude)
 
     def crowd_at(self, state: CrowdState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions (B, N, 2), velocities (B, N, 2) and mask (B, N) of the crowd the agent sees: the recorded
-        one, moved by the social force where the crowd reacts."""
-        rows, mask = self.present_rows(state.frame, state.pedestrian)
-        pos, vel = self.scene.positions[rows], self.scene.velocities[rows]
-        if self.reactive:
-            episode, who = np.arange(len(rows))[:, None], self.scene.sample_pedestrian[rows]
-            pos = pos + state.crowd_offset[episode, who]
-            vel = vel + state.crowd_velocity_offset[episode, who]
-        return pos, vel, mask
-
-    def move_crowd(self, state: CrowdState) -> dict[str, np.ndarray]:
-        """The crowd fields one step after `state`: Helbing & Molnar's social force on every pedestrian's
-        deviation from its recorded motion (`SocialForceConfig`), integrated by semi-implicit Euler.
-
-        A pedestrian's acceleration is its recorded one plus (v0 - v) / tau plus the repulsions, with
-        v0 = v_recorded - offset / lookahead (toward its track `lookahead_s` ahead). Forces are evaluated only
-        where they can be non-zero: the agent's within its cutoff, the change of a mutual one in the pairs within
-        the cutoff where someone is off its track (in every other pair it is exactly zero).
-        """
-        sf = self.env_cfg.social_force
-        scene = self.scene
-        rows, mask = self.present_rows(state.frame, state.pedestrian)
-        at, slot = np.nonzero(mask)  # the present pedestrians, flat: episode and slot
-        row = rows[at, slot]
-        who = scene.sample_pedestrian[row]
-        offset = state.crowd_offset[at, who]
-        velocity_offset = state.crowd_velocity_offset[at, who]
-        recorded_pos, recorded_vel = scene.positions[row], scene.velocities[row]
-        pos = recorded_pos + offset
-
-        def repulsion(subject, source, source_vel, walking, strength):
-            force = elliptical_repulsion(
-                subject - source, source_vel * sf.step_time_s, strength, sf.range_m, sf.cutoff_m
-            )
-            return force * anisotropy(walking, force, sf.behind_weight)[:, None]
-
-        acceleration = (-offset / sf.lookahead_s - velocity_offset) / sf.relaxation_time_s
-        # The agent pushes a pedestrian only by as much as its push exceeds the replaced pedestrian's recorded one
-        # (while its track lasts): each tolerates the pressure it took in the recording, so an agent that walks
-        # the replaced pedestrian's path moves nobody, and one that keeps away leaves the recorded crowd as it was.
-        # Per episode: the agent, and the replaced pedestrian where its recorded track has it.
-        agent_vel = (state.pos - state.prev_pos) / self.dt
-        track = scene.track_offsets[state.pedestrian] + state.frame - scene.start_frames[state.pedestrian]
-        walking_then = track < scene.track_offsets[state.pedestrian + 1]
-        track = np.minimum(track, scene.track_offsets[state.pedestrian + 1] - 1)
-        # Beyond the cutoff the agent's push is zero, and so is its excess over anything.
-        agent = state.pos[at]
-        near = np.flatnonzero((pos[:, 0] - agent[:, 0]) ** 2 + (pos[:, 1] - agent[:, 1]) ** 2 <= sf.cutoff_m**2)
-        episode = at[near]
-        push = repulsion(pos[near], agent[near], agent_vel[episode], recorded_vel[near], sf.agent_strength_m2_s2)
-        recorded_push = repulsion(
-            recorded_pos[near],
-            scene.positions[track[episode]],
-            scene.velocities[track[episode]],
-            recorded_vel[near],
-            sf.agent_strength_m2_s2,
-        )
-        acceleration[near] += _excess(push, recorded_push * walking_then[episode, None])
-
-        off_track = offset[:, 0] ** 2 + offset[:, 1] ** 2 > _OFF_TRACK_M**2
-        if sf.pedestrian_strength_m2_s2 > 0 and off_track.any():
-            index = np.full(mask.shape, -1)
-            index[at, slot] = np.arange(len(at))  # slot -> flat entry
-            subject, source = _pairs_with(np.flatnonzero(off_track), at, index, pos, sf.cutoff_m)
-            off_track_source = off_track[source]
-            # Each pair once per direction: the force on the subject, and on an on-track source from it.
-            subject, source = (
-                np.concatenate([subject, source[~off_track_source]]),
-                np.concatenate([source, subject[~off_track_source]]),
-            )
-            strength = sf.pedestrian_strength_m2_s2
-            vel = recorded_vel + velocity_offset
-            now = repulsion(pos[subject], pos[source], vel[source], recorded_vel[subject], strength)
-            then = repulsion(
-                recorded_pos[subject], recorded_pos[source], recorded_vel[source], recorded_vel[subject], strength
-            )
-            # Only the change in strength acts, along today's direction: the pair is pushed back toward its
-            # recorded spacing. (The change of direction of a close pair's force would turn a pair that drifted a
-            # millimetre around itself further around, an instability of any residual force.)
-            change = _excess(now, then, floor=-np.inf)
-            for axis in range(2):
-                acceleration[:, axis] += np.bincount(subject, change[:, axis], len(at))
-
-        velocity_offset = velocity_offset + self.dt * acceleration
-        offset = offset + self.dt * velocity_offset
-        crowd = {name: getattr(state, name).copy() for name in CROWD_FIELDS}
-        crowd["crowd_offset"][at, who] = offset
-        crowd["crowd_velocity_offset"][at, who] = velocity_offset
-        displacement = crowd["crowd_displacement_max"]
-        displacement[at, who] = np.maximum(displacement[at, who], np.hypot(offset[:, 0], offset[:, 1]))
-        return crowd
+        """Positions (B, N, 2), velocities (B, N, 2) and mask (B, N) of the crowd the agent sees, as the crowd
+        model has it."""
+        return self.crowd.pedestrians(state)
 
     def ground_truth_position(self, state: CrowdState) -> np.ndarray:
         """(B, 2) where each replaced pedestrian really was at the state's frame."""

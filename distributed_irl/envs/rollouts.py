@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.envs.dynamics import CrowdCore, CrowdState, state_arrays, state_from_arrays
 from distributed_irl.types import EpisodeBatch
 
 OUTCOMES = ("success", "goal_with_collision", "time_limit", "data_end")
@@ -17,7 +17,7 @@ collision, cut by the env's step limit, or cut because the scene's data ended.""
 
 def select(state: CrowdState, index: np.ndarray) -> CrowdState:
     """The episodes of `state` at `index` (a sub-batch)."""
-    return CrowdState(**{name: getattr(state, name)[index] for name in CrowdState.__dataclass_fields__})
+    return state_from_arrays({name: array[index] for name, array in state_arrays(state).items()})
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,8 @@ def run_episodes(
     collisions = np.zeros(num, np.int64)
     length = np.zeros(num, np.int64)
     closest = obs.goal_distance.copy()
-    displacement = np.zeros((num, core.crowd_width))
+    scene = core.scene
+    displacement = np.zeros((num, scene.num_pedestrians))
     while len(alive):
         action = np.asarray(act(features, state), dtype=np.float32)
         obs_chunks.append(features)
@@ -116,7 +117,7 @@ def run_episodes(
             collided[ended] = obs.collided[done]
             time_limit[ended] = obs.truncated[done] & (state.step[done] >= core.env_cfg.max_steps)
             collisions[ended] = state.num_collisions[done]
-            displacement[ended] = state.crowd_displacement_max[done]
+            displacement[ended] = core.crowd.max_displacement(state)[done]
             length[ended] = state.step[done]
             keep = np.flatnonzero(~done)
             alive, state, features = alive[keep], select(state, keep), obs.features[keep]
@@ -136,13 +137,12 @@ def run_episodes(
     )
     trace = StepTrace(*(np.concatenate(field)[order] for field in zip(*trace_chunks, strict=True)))
     reached = terminated & ~collided
-    scene = core.scene
     first = scene.start_frames[pedestrians]
     shared = (scene.start_frames[None] <= (first + length)[:, None]) & (
         (scene.start_frames + np.diff(scene.track_offsets) - 1)[None] >= first[:, None]
     )
     shared[np.arange(num), pedestrians] = False
-    crowd = np.where(shared, np.pad(displacement, ((0, 0), (0, scene.num_pedestrians - core.crowd_width))), np.nan)
+    crowd = np.where(shared, displacement, np.nan)
     return Rollouts(
         batch, int(length.sum()), pedestrians, reached, collisions, length, time_limit, closest, trace, crowd
     )

@@ -1,6 +1,6 @@
 """The social-force model's pieces (Helbing & Molnar 1995), batched over any leading axes (pure numpy).
 
-`CrowdCore` drives the reactive crowd of `env.crowd: social_force` with them: see `CrowdCore.move_crowd`.
+The force law of the reactive crowd of `env.crowd: social_force`, which `envs.crowds.SocialForceCrowd` moves.
 """
 
 from __future__ import annotations

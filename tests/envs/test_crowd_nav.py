@@ -91,9 +91,7 @@ def test_kinematics_are_the_documented_unicycle() -> None:
         goal=np.ones((1, 2)),
         end_frame=1000 * one.astype(np.int64),
         num_collisions=np.zeros(1, np.int64),
-        crowd_offset=np.zeros((1, 0, 2)),
-        crowd_velocity_offset=np.zeros((1, 0, 2)),
-        crowd_displacement_max=np.zeros((1, 0)),
+        crowd={},
     )
     nxt = step_state(state, np.array([[1.0, 1.0]]), core_cfg, 0.04)  # full speed, full left turn
     turn = 1.5 * np.pi * 0.04

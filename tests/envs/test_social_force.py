@@ -10,6 +10,7 @@ import pytest
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SocialForceConfig
 from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
+from distributed_irl.envs.crowds import present_rows
 from distributed_irl.envs.demos import compute_demos, load_demos
 from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes, select
@@ -92,15 +93,15 @@ def test_a_crowd_left_alone_follows_its_recorded_tracks(scene: Scene) -> None:
     replay = _core(scene, crowd="replay")
     for _ in range(200):  # 8 s, within every episode's data
         state, obs = core.step(state, np.tile([-1.0, 0.0], (len(pedestrians), 1)))
-        assert state.crowd_offset.max() == 0
-        recorded = replay.observe(dataclasses.replace(state, **replay.empty_crowd(len(pedestrians))))
+        assert state.crowd["offset"].max() == 0
+        recorded = replay.observe(dataclasses.replace(state, crowd=replay.crowd.reset(state.pedestrian, state.frame)))
         np.testing.assert_array_equal(obs.distances, recorded.distances)
 
 
 def test_a_pedestrian_on_a_collision_course_steps_aside(scene: Scene) -> None:
     core = _core(scene)
     state, _ = core.reset(np.array([10]))
-    rows, mask = core.present_rows(state.frame, state.pedestrian)
+    rows, mask = present_rows(scene, state.frame, state.pedestrian)
     rows = rows[0][mask[0]]
     fastest = int(np.argmax(np.linalg.norm(scene.velocities[rows], axis=1)))
     target = int(scene.sample_pedestrian[rows[fastest]])
@@ -112,14 +113,16 @@ def test_a_pedestrian_on_a_collision_course_steps_aside(scene: Scene) -> None:
     for _ in range(100):
         state, _ = core.step(state, np.array([[1.0, 0.0]]))
         pos, _, present = core.crowd_at(state)
-        them = (scene.sample_pedestrian[core.present_rows(state.frame, state.pedestrian)[0][0]] == target) & present[0]
+        them = (scene.sample_pedestrian[present_rows(scene, state.frame, state.pedestrian)[0][0]] == target) & present[
+            0
+        ]
         if them.any():
             closest = min(closest, float(np.linalg.norm(pos[0][them][0] - state.pos[0])))
-    assert state.crowd_displacement_max[0, target] > 0.1  # it gave way (measured 0.25 m)
+    assert state.crowd["displacement_max"][0, target] > 0.1  # it gave way (measured 0.25 m)
     assert closest > core.env_cfg.pedestrian_diameter_m  # and no collision (measured 0.27 m)
     # In replay it walks through the agent.
     replayed = select(core.reset(np.array([10]))[0], np.array([0]))
-    assert replayed.crowd_displacement_max.max() == 0
+    assert replayed.crowd["displacement_max"].max() == 0
 
 
 def test_without_the_agents_push_the_crowd_is_the_replay_exactly(scene: Scene) -> None:
@@ -135,7 +138,7 @@ def test_without_the_agents_push_the_crowd_is_the_replay_exactly(scene: Scene) -
         np.testing.assert_array_equal(obs_a.features, obs_b.features)
         np.testing.assert_array_equal(obs_a.distances, obs_b.distances)
         np.testing.assert_array_equal(obs_a.reward, obs_b.reward)
-    assert a.crowd_displacement_max.max() == 0
+    assert a.crowd["displacement_max"].max() == 0
 
 
 def test_the_same_seed_gives_the_same_episodes() -> None:
@@ -147,7 +150,7 @@ def test_the_same_seed_gives_the_same_episodes() -> None:
             features, reward, *_ = env.step(rng.uniform(-1, 1, (4, 2)).astype(np.float32))
             out += [features, reward]
         assert env.state is not None
-        return [*out, env.state.crowd_offset]
+        return [*out, env.state.crowd["offset"]]
 
     first, second = run(), run()
     for x, y in zip(first, second, strict=True):
