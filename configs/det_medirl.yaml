@@ -1,7 +1,8 @@
 # det-MEDIRL in the paper's modified form: 2,000 reward iterations, each after 500 SAC updates on the
 # relabelled reward (4,000 env steps of 8 envs, the data per update of configs/replayirl.yaml) and
 # 16 fresh deterministic roll-outs (every env step counted).
-# The reward net is det-MEDIRL's own (as in Konar et al.'s published code): a tanh head and lr 1e-3. The linear head at 1e-4 of ReplayIRL did not move its feature RMSE in 20
+# The reward net is det-MEDIRL's own (as in Konar et al.'s published code, docs/paper_notes.md): a tanh
+# head and lr 1e-3. The linear head at 1e-4 of ReplayIRL did not move its feature RMSE in 20
 # iterations (docs/results/ablations/).
 defaults: base.yaml
 env:

@@ -1,4 +1,4 @@
-# ReplayIRL read literally from the paper's text (its loss as written, section 4.3): the current policy's
+# ReplayIRL read literally from the paper's text (its loss as written, docs/paper_notes.md): the current policy's
 # log pi in the replay steps' logits, gamma^t inside the logit, no absorbing state, and lr decay
 # 0.9999 after every update of every optimiser, one env step per iteration (Algorithm 1), and the last
 # iterate's policy evaluated. configs/replayirl.yaml is what the ablations in

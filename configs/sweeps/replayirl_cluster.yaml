@@ -1,6 +1,6 @@
 # ReplayIRL on a Ray cluster: each trial runs the actor-learner runtime (its own rollout workers,
 # SAC learner and reward learner in one placement group) and is judged by its success rate on 64
-# held-out zara pedestrians, measured at every logging step. Submit with `ray job submit` (README).
+# held-out zara pedestrians, measured at every logging step. Submit with `ray job submit` (docs/sweeps.md).
 base: ../replayirl.yaml
 overrides:
   train.iterations: 30000
