@@ -306,7 +306,7 @@ def _worker_counts(text: str) -> list[int]:
 
 
 def cmd_bench_faults(args: argparse.Namespace) -> None:
-    from distributed_irl.runtime.faults import bench_faults
+    from distributed_irl.runtime.bench.faults import bench_faults
 
     cfg = _config(args)
     # Checkpoints often enough that the driver's kill has one to resume from; a metrics line per 1 %.
@@ -338,21 +338,21 @@ def _faults_text(result: dict[str, Any]) -> str:
 
 
 def cmd_bench_env(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_env
+    from distributed_irl.runtime.bench.speed import bench_env
 
     result = bench_env(_config(args), num_envs=args.num_envs, seconds=args.seconds)
     _print(result, args.json, _key_values)
 
 
 def cmd_bench_learner(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_learner
+    from distributed_irl.runtime.bench.speed import bench_learner
 
     result = bench_learner(_config(args), seconds=args.seconds)
     _print(result, args.json, _key_values)
 
 
 def cmd_bench_system(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_jobs, bench_scaling, bench_system
+    from distributed_irl.runtime.bench.speed import bench_jobs, bench_scaling, bench_system
 
     if args.workers is not None and args.jobs is not None:
         raise CommandError("--workers and --jobs are two different measurements; give one")
@@ -375,7 +375,7 @@ def cmd_bench_system(args: argparse.Namespace) -> None:
 
 
 def cmd_bench_deploy(args: argparse.Namespace) -> None:
-    from distributed_irl.bench import bench_deploy
+    from distributed_irl.runtime.bench.speed import bench_deploy
 
     result = bench_deploy(_config(args), num_people=args.people, seconds=args.seconds)
     _print(result, args.json, _key_values)
@@ -523,8 +523,8 @@ def cmd_ablation(args: argparse.Namespace) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> None:
-    from distributed_irl.runtime.sweep import run_sweep
-    from distributed_irl.sweep_config import load_sweep_config
+    from distributed_irl.runtime.sweeps.config import load_sweep_config
+    from distributed_irl.runtime.sweeps.tune import run_sweep
 
     sweep = load_sweep_config(args.config)  # every error surfaces here, before any trial starts
     summary = run_sweep(sweep, mode=args.mode, resume=args.resume, progress=not args.json)

@@ -254,7 +254,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class FeaturesConfig:
-    """Constants of the 80-entry risk features, in metres (README "Risk features")."""
+    """Constants of the 80-entry risk features, in metres (docs/environment.md, "Risk features")."""
 
     inner_radius_m: float = 0.65
     """Radius of the inner risk ring (the paper's 0.65 m)."""
@@ -304,7 +304,7 @@ class FeaturesConfig:
 
 @dataclass(frozen=True)
 class SACConfig:
-    """Soft actor-critic (Haarnoja et al. 2018b) with the paper's overrides; README "Training" lists them."""
+    """Soft actor-critic (Haarnoja et al. 2018b) with the paper's overrides; docs/training.md lists them."""
 
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers of the policy and of each Q network (ReLU)."""
@@ -355,7 +355,7 @@ class SACConfig:
 
 @dataclass(frozen=True)
 class IRLConfig:
-    """Reward learning: ReplayIRL (L_obs - L_IS as a discriminator, NOTES §4.3) and det-MEDIRL."""
+    """Reward learning: ReplayIRL (L_obs - L_IS as a discriminator: docs/paper_notes.md) and det-MEDIRL."""
 
     hidden_sizes: tuple[int, ...] = (128, 128)
     """Hidden layers of the state-only reward net (ReLU)."""

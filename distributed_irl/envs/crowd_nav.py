@@ -9,7 +9,7 @@ import numpy as np
 
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene, load_scene
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState, Observation
+from distributed_irl.envs.simulator import CrowdCore, CrowdState, Observation
 
 
 def make_core(

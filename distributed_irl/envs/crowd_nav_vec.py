@@ -12,7 +12,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.crowd_nav import make_core
-from distributed_irl.envs.dynamics import CrowdState, Observation, state_arrays, state_from_arrays
+from distributed_irl.envs.simulator import CrowdState, Observation, state_arrays, state_from_arrays
 
 
 def _take(state: CrowdState, index: np.ndarray, source: CrowdState) -> CrowdState:

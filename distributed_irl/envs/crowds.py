@@ -18,7 +18,7 @@ from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.social_force import anisotropy, elliptical_repulsion
 
 if TYPE_CHECKING:
-    from distributed_irl.envs.dynamics import CrowdState
+    from distributed_irl.envs.simulator import CrowdState
 
 CrowdArrays = dict[str, np.ndarray]
 """A crowd model's state of B episodes: named arrays, each with the leading episode axis (B, ...)."""

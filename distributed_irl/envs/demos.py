@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, config_to_dict
 from distributed_irl.data.scenes import load_scene, scene_cache_path, write_parquet_atomic
-from distributed_irl.envs.dynamics import STILL_DISTANCE_M, CrowdCore, CrowdState
+from distributed_irl.envs.simulator import STILL_DISTANCE_M, CrowdCore, CrowdState
 from distributed_irl.types import EpisodeBatch
 
 DEMOS_VERSION = 1

@@ -10,8 +10,8 @@ import numpy as np
 
 from distributed_irl.data.scenes import Scene
 from distributed_irl.data.tracks import IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, pixels_to_metres
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState
 from distributed_irl.envs.rollouts import select
+from distributed_irl.envs.simulator import CrowdCore, CrowdState
 
 PIXELS_PER_METRE = 32.0
 _MARGIN_M = 0.5

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState, state_arrays, state_from_arrays
+from distributed_irl.envs.simulator import CrowdCore, CrowdState, state_arrays, state_from_arrays
 from distributed_irl.types import EpisodeBatch
 
 OUTCOMES = ("success", "goal_with_collision", "time_limit", "data_end")

@@ -17,8 +17,8 @@ import torch
 
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
 from distributed_irl.data.scenes import load_scene, write_parquet_atomic
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.metrics import episode_metrics
 from distributed_irl.features.risk import feature_dim
 from distributed_irl.nets.mlp import load_numpy_state_dict

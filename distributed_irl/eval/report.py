@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 
 from distributed_irl.data.scenes import load_scene
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.render import SceneRenderer, write_video
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.evaluate import GROUND_TRUTH, read_table
 from distributed_irl.eval.metrics import (
     CROWD_COLUMNS,

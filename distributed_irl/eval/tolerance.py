@@ -15,8 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from distributed_irl.config import ExperimentConfig
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.evaluate import Evaluator
 from distributed_irl.eval.metrics import episode_metrics, seed_means
 

@@ -40,7 +40,7 @@ Departures from the authors' code (`ranok92/deepirl`, `DroneFeatureRisk_speedv2`
    right are the agent's true left and right.
 3. Real velocities for the agent AND the pedestrians: the agent's velocity is its displacement
    over the last step divided by `dt`. For replayed experts the original multiplied the
-   displacement by the speed, giving "velocities" of magnitude ~speed^2 (§1.4); not kept.
+   displacement by the speed, giving "velocities" of magnitude ~speed^2 (docs/paper_notes.md); not kept.
 4. Heading error with a (near) zero displacement (|displacement| <= 1e-9 m, e.g. the first step,
    `agent_prev_pos == agent_pos`) measures the goal against the heading direction. The original
    assumed "up" with no history and, since its angle function returns 0 for a zero vector, read

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from distributed_irl.envs.dynamics import CrowdCore, CrowdState
+from distributed_irl.envs.simulator import CrowdCore, CrowdState
 from distributed_irl.nets.mlp import make_mlp
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -106,7 +106,7 @@ class TanhGaussianPolicy(nn.Module):
         return (-0.5 * z.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
-        """Evaluation action tanh(mean) (not the raw mean: the authors' eval_action bug, §6).
+        """Evaluation action tanh(mean), not the raw mean of the authors' evaluation code (docs/paper_notes.md).
 
         Args:
             obs: (B, F) float32.

@@ -18,7 +18,8 @@ from distributed_irl.types import EpisodeBatch
 def det_medirl_loss(
     expert_reward: torch.Tensor, expert: EpisodeBatch, agent_reward: torch.Tensor, agent: EpisodeBatch, gamma: float
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """det-MEDIRL in the paper's batch form (NOTES §2.4): mean_agent sum_t gamma^t R - mean_expert sum_t gamma^t R.
+    """det-MEDIRL in the paper's batch form (docs/paper_notes.md):
+    mean_agent sum_t gamma^t R - mean_expert sum_t gamma^t R.
 
     Its gradient is the MaxEnt feature-expectation gradient with empirical visitation from
     fresh deterministic roll-outs: descending it raises R on expert states and lowers it on the

@@ -31,7 +31,7 @@ from distributed_irl.types import EpisodeBatch
 
 
 def expert_log_density(sigma_t: float, action_dim: int) -> float:
-    """log pi_E = -d log(sigma_T sqrt(2 pi)): the constant expert action density (NOTES §4.3 item 6)."""
+    """log pi_E = -d log(sigma_T sqrt(2 pi)): the constant expert action density (docs/paper_notes.md)."""
     return -action_dim * math.log(sigma_t * math.sqrt(2 * math.pi))
 
 

@@ -32,7 +32,7 @@ from ray.exceptions import ActorUnavailableError, RayActorError, RayTaskError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
-from distributed_irl.actors.builder import Builder
+from distributed_irl.components.builder import Builder
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.registry import plugins
 from distributed_irl.replay import ReplayBuffer

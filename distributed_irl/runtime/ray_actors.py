@@ -1,4 +1,4 @@
-"""The Ray actors of the runtime: the shells of `distributed_irl/actors/` as Ray processes.
+"""The Ray actors of the runtime: the shells of `distributed_irl/components/` as Ray processes.
 
 `_RolloutWorker` writes its chunks into the replay actor itself and answers with a `ChunkReceipt`;
 `_SACLearner` and `_RewardLearner` pull their batches from the replay with requests kept in flight.
@@ -14,8 +14,8 @@ from typing import Any, NamedTuple
 import ray
 import torch
 
-from distributed_irl.actors.builder import Builder
-from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.components.builder import Builder
+from distributed_irl.components.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.registry import install_plugins
 from distributed_irl.replay import InsertReceipt

@@ -1,6 +1,6 @@
 """The paper's Algorithm 1 in one process, step for step: the reference for the Ray runtime.
 
-The same shells as the Ray runtime (`actors/`), called in lockstep: each iteration takes one env
+The same components as the Ray runtime (`components/`), called in lockstep: each iteration takes one env
 step and one SAC update (i_RL = 1); ReplayIRL also takes one reward update every i_IRL = 3
 iterations, after `warmup_steps` of uniform-random actions. The schedule is the replay's rate
 limits with no slack. det-MEDIRL's iteration is one reward update: `det_medirl_env_steps` env
@@ -17,8 +17,8 @@ from typing import Any, NamedTuple
 
 import torch
 
-from distributed_irl.actors.builder import Builder
-from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.components.builder import Builder
+from distributed_irl.components.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.demos import load_demos

@@ -11,8 +11,8 @@ import pytest
 
 from distributed_irl.config import CleaningConfig, DataConfig, EnvConfig, SceneConfig, load_config
 from distributed_irl.data.scenes import load_scene
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.runtime.serial import SerialTrainer
 
 REPO = Path(__file__).resolve().parents[2]

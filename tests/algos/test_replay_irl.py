@@ -72,7 +72,7 @@ def _toy_episodes(
 
 def test_expert_log_density_is_the_gaussian_constant() -> None:
     assert expert_log_density(1.0, 1) == -0.5 * math.log(2 * math.pi)
-    assert abs(expert_log_density(0.089, 2) - 3.0) < 0.01  # NOTES §4.3 item 6: about 1.5 per dimension
+    assert abs(expert_log_density(0.089, 2) - 3.0) < 0.01  # docs/paper_notes.md: about 1.5 per dimension
 
 
 def test_replay_irl_loss_matches_its_closed_form() -> None:

@@ -9,17 +9,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.components.builder import Builder
+from distributed_irl.components.rollout import RolloutWorker
 from distributed_irl.config import ConfigError, EnvConfig, ExperimentConfig, load_config
 from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowds import ReplayCrowd, SocialForceCrowd, present_rows
-from distributed_irl.envs.dynamics import CrowdState
 from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.envs.simulator import CrowdState
 from distributed_irl.features.risk import risk_features
 from distributed_irl.registry import CROWDS
 from distributed_irl.runs import latest_checkpoint, load_checkpoint, read_metrics
-from distributed_irl.runtime.serial import run_seeds, train_serial, worker_kwargs
+from distributed_irl.runtime.serial import train_serial
 
 REPO = Path(__file__).resolve().parents[2]
 STANDING = "standing_still"
@@ -183,14 +184,14 @@ def test_a_rollout_worker_restores_the_crowds_own_state_exactly(
     standing: str, experiment_cfg: ExperimentConfig
 ) -> None:
     cfg = _cfg(experiment_cfg, f"env.crowd={standing}", "sac.hidden_sizes=[16]", "env.max_steps=40", "train.num_envs=3")
-    worker = RolloutWorker(**worker_kwargs(cfg, run_seeds(cfg), 0, 1))
+    worker = RolloutWorker(**Builder(cfg).worker_kwargs(0, 1))
     worker.collect(30, random=True)
     saved = worker.state_dict()
     assert worker.env.state is not None and worker.env.state.crowd["displacement_max"].max() > 0
     ahead = worker.collect(60, random=True).transitions
     assert ahead.truncated.any()  # through autoresets (episodes of at most 40 steps)
     crowd = worker.env.state.crowd
-    other = RolloutWorker(**worker_kwargs(cfg, run_seeds(cfg), 0, 1))
+    other = RolloutWorker(**Builder(cfg).worker_kwargs(0, 1))
     other.load_state_dict(saved)
     again = other.collect(60, random=True).transitions
     for field in ("obs", "action", "reward", "next_obs", "terminated", "truncated"):

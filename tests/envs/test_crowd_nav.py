@@ -14,9 +14,9 @@ from distributed_irl.config import EnvConfig, ExperimentConfig, RewardConfig
 from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
-from distributed_irl.envs.dynamics import CrowdCore, step_state
 from distributed_irl.envs.render import write_video
 from distributed_irl.envs.reward import handcrafted_reward
+from distributed_irl.envs.simulator import CrowdCore, step_state
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_reset_places_agent_on_the_replaced_pedestrian(env: CrowdNavEnv, scene: 
 
 def test_kinematics_are_the_documented_unicycle() -> None:
     core_cfg = EnvConfig()
-    from distributed_irl.envs.dynamics import CrowdState
+    from distributed_irl.envs.simulator import CrowdState
 
     one = np.ones(1)
     state = CrowdState(

@@ -12,8 +12,8 @@ from distributed_irl.data.scenes import Scene, load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 from distributed_irl.envs.crowds import present_rows
 from distributed_irl.envs.demos import compute_demos, load_demos
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes, select
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.envs.social_force import anisotropy, elliptical_repulsion
 from distributed_irl.eval.metrics import crowd_displacement
 from distributed_irl.nets.policy import episode_actor

@@ -12,8 +12,8 @@ import pytest
 from distributed_irl.cli import main
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene, load_scene
-from distributed_irl.envs.dynamics import CrowdCore
 from distributed_irl.envs.rollouts import run_episodes
+from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.metrics import (
     aggregate,
     crowd_displacement,

@@ -432,7 +432,8 @@ def _nearest_direction(alpha: float) -> int:
 
 
 def reference_features(inputs: dict[str, np.ndarray], b: int, cfg: FeaturesConfig) -> np.ndarray:
-    """One row, one pedestrian at a time, with arctan2 angles: §1.3 read literally (metric port)."""
+    """One row, one pedestrian at a time, with arctan2 angles: the risk features read literally (metric port,
+    docs/paper_notes.md)."""
     feat = np.zeros(feature_dim(cfg))
     pos, heading = inputs["agent_pos"][b], float(inputs["agent_heading"][b])
     disp = pos - inputs["agent_prev_pos"][b]

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from distributed_irl.config import save_config
-from distributed_irl.runtime.faults import FAULTS, _each_fault_once
+from distributed_irl.runtime.bench.faults import FAULTS, _each_fault_once
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 

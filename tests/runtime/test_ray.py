@@ -16,8 +16,8 @@ import pytest
 
 from distributed_irl.config import load_config
 from distributed_irl.runs import latest_checkpoint, read_metrics
+from distributed_irl.runtime.bench.faults import process_session
 from distributed_irl.runtime.driver import RayTrainer, train_ray
-from distributed_irl.runtime.faults import process_session
 from distributed_irl.runtime.placement import actor_bundles
 from distributed_irl.runtime.ray_actors import _RolloutWorker
 from distributed_irl.runtime.serial import prepare_inputs, train_serial
@@ -67,7 +67,7 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
 def test_workers_write_chunks_into_the_replay_and_the_driver_gets_receipts(ray_local: Any, tiny_cfg: Any) -> None:
     import ray
 
-    from distributed_irl.actors.builder import Builder
+    from distributed_irl.components.builder import Builder
     from distributed_irl.replay import ReplayBuffer
     from distributed_irl.runtime.ray_actors import ChunkReceipt, _RolloutWorker
 

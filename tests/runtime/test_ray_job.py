@@ -15,7 +15,7 @@ import pytest
 
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.runs import latest_checkpoint, read_metrics
-from distributed_irl.runtime.faults import process_session
+from distributed_irl.runtime.bench.faults import process_session
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]

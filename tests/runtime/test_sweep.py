@@ -18,8 +18,8 @@ import yaml
 from distributed_irl.cli import main
 from distributed_irl.config import load_config
 from distributed_irl.runs import latest_checkpoint, load_checkpoint
-from distributed_irl.runtime.sweep import trial_resources
-from distributed_irl.sweep_config import load_sweep_config
+from distributed_irl.runtime.sweeps.config import load_sweep_config
+from distributed_irl.runtime.sweeps.tune import trial_resources
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = {

@@ -1,6 +1,6 @@
 """Sweep files: a base training config, a search space written in YAML, the metric and the scheduler.
 
-Pure Python (no ray): `runtime/sweep.py` turns a validated `SweepConfig` into a Ray Tune run.
+Pure Python (no ray): `runtime/sweeps/tune.py` turns a validated `SweepConfig` into a Ray Tune run.
 
     base: ../quickstart.yaml           # training config, relative to this file
     overrides: {train.iterations: 3000}

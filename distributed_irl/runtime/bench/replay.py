@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import ray
 
-from distributed_irl.actors.builder import Builder
+from distributed_irl.components.builder import Builder
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.replay import ReplayBuffer
 from distributed_irl.runtime.placement import connect, start_actor

@@ -34,7 +34,7 @@ from distributed_irl.runs import latest_checkpoint, load_run_config, write_text_
 from distributed_irl.runtime.driver import train_ray
 from distributed_irl.runtime.placement import actor_bundles, connect
 from distributed_irl.runtime.serial import train_serial
-from distributed_irl.sweep_config import VALIDATION_METRICS, SweepConfig
+from distributed_irl.runtime.sweeps.config import VALIDATION_METRICS, SweepConfig
 from distributed_irl.types import Weights
 
 TUNE_DIR = "tune"

@@ -228,8 +228,8 @@ def bench_scaling(cfg: ExperimentConfig, workers: Sequence[int], iterations: int
     import tempfile
 
     from distributed_irl.runs import read_metrics
+    from distributed_irl.runtime.bench.replay import replay_ingest_rate
     from distributed_irl.runtime.driver import train_ray
-    from distributed_irl.runtime.replay_ingest import replay_ingest_rate
 
     rows = []
     with tempfile.TemporaryDirectory() as root:

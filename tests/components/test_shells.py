@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import torch
 
-from distributed_irl.actors.builder import Builder
-from distributed_irl.actors.rollout import RolloutWorker
+from distributed_irl.components.builder import Builder
+from distributed_irl.components.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig, load_config
 from distributed_irl.objectives import make_objective
 from distributed_irl.replay import EpisodeReplay, RateLimiter, ReplayBuffer

@@ -12,8 +12,8 @@ import torch
 from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
-from distributed_irl.envs.dynamics import state_arrays
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
+from distributed_irl.envs.simulator import state_arrays
 from distributed_irl.nets.mlp import load_numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
 from distributed_irl.types import Chunk, EpisodeStats, TransitionBatch, Weights

@@ -11,8 +11,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from distributed_irl.actors.learners import RewardLearner, SACLearner
-from distributed_irl.actors.rollout import ACTION_DIM
+from distributed_irl.components.learners import RewardLearner, SACLearner
+from distributed_irl.components.rollout import ACTION_DIM
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.envs.demos import load_demos
 from distributed_irl.features.risk import feature_dim
