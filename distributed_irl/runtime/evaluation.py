@@ -31,6 +31,7 @@ from distributed_irl.eval.evaluate import (
 )
 from distributed_irl.eval.metrics import seed_means
 from distributed_irl.nets.mlp import numpy_state_dict
+from distributed_irl.registry import install_plugins, plugins
 from distributed_irl.runs import (
     checkpoint_folder,
     json_safe,
@@ -38,7 +39,7 @@ from distributed_irl.runs import (
     load_run_config,
     write_text_atomic,
 )
-from distributed_irl.runtime.placement import connect
+from distributed_irl.runtime.placement import connect, start_actor
 
 CHUNK_EPISODES = 64
 """Pedestrians per evaluation task: big enough to batch the env, small enough to balance the actors."""
@@ -135,11 +136,21 @@ def _start_pools(runs: list[_Run], scenes: list[str], workers: int) -> dict[str,
     for run in runs:
         if run.env_key not in pools:
             cfg = run.cfg
-            remote = ray.remote(num_cpus=cfg.runtime.worker_cpus)(Evaluator)
+            args = (plugins(cfg.train.algo, cfg.env.crowd), cfg.env, cfg.features, cfg.data, scenes)
+            options = {"num_cpus": cfg.runtime.worker_cpus}
             pools[run.env_key] = [
-                remote.remote(cfg.env, cfg.features, cfg.data, scenes, cfg.train.torch_threads) for _ in range(workers)
+                start_actor(_Evaluator, options, *args, cfg.train.torch_threads) for _ in range(workers)
             ]
     return pools
+
+
+class _Evaluator(Evaluator):
+    """An `Evaluator` in a Ray actor: registers the config's entries that are not built-ins first (a crowd
+    model defined in a script or a test)."""
+
+    def __init__(self, entries: dict[str, dict[str, Any]], *args: Any) -> None:
+        install_plugins(entries)
+        super().__init__(*args)
 
 
 def _tasks(runs: list[_Run], pools: dict[str, list[Any]], scenes: list[str]) -> list[_Task]:

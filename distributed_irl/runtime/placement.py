@@ -9,6 +9,7 @@ from ray.util.placement_group import get_current_placement_group
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from distributed_irl.config import ExperimentConfig
+from distributed_irl.objectives import make_objective
 
 
 def connect(cfg: ExperimentConfig, mode: str) -> bool:
@@ -46,7 +47,7 @@ def actor_bundles(cfg: ExperimentConfig) -> list[dict[str, float]]:
     rt = cfg.runtime
     bundles = [{"CPU": rt.worker_cpus} for _ in range(rt.num_rollout_workers)]
     bundles.append({"CPU": rt.sac_cpus})
-    if cfg.train.algo != "sac_handcrafted":
+    if make_objective(cfg).learns_reward:
         bundles.append({"CPU": rt.reward_cpus})
     return bundles
 

@@ -185,7 +185,7 @@ def test_actors_fill_their_own_bundles_of_a_placement_group(ray_local: Any, tiny
     def bundle_use(cfg: Any, run_dir: Path) -> dict[str, float]:
         """Starts the trainer's actors inside the group; the actor bundles' free CPUs. A closure: pickled by value."""
         trainer = RayTrainer(cfg, run_dir, progress=False)
-        actors = [*trainer.workers, trainer.sac, trainer.reward]
+        actors = [*(w.handle for w in trainer.workers), trainer.sac, trainer.reward]
         ray.get([actor.__ray_ready__.remote() for actor in actors])
         group = ray.util.get_current_placement_group()
         free = ray.available_resources()

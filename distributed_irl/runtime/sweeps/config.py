@@ -28,6 +28,7 @@ from typing import Any
 import yaml
 
 from distributed_irl.config import ConfigError, ExperimentConfig, load_config, read_utf8, yaml_load
+from distributed_irl.objectives import make_objective
 
 DISTRIBUTIONS = ("grid", "choice", "uniform", "loguniform")
 SCHEDULERS = ("fifo", "asha")
@@ -273,8 +274,8 @@ def _metric(path: Path, metric: Any, base_cfg: ExperimentConfig, scene: str | No
             f"unknown metric {metric!r}; expected one of {', '.join(TRAINING_METRICS)} "
             f"or validation_<{'|'.join(VALIDATION_METRICS)}>",
         )
-    if metric in irl_only and base_cfg.train.algo == "sac_handcrafted":
-        raise _fail(path, "metric", f"{metric} is not logged by train.algo sac_handcrafted")
+    if metric in irl_only and not make_objective(base_cfg).learns_reward:
+        raise _fail(path, "metric", f"{metric} is not logged by train.algo {base_cfg.train.algo}: it learns no reward")
     if metric.startswith("validation_"):
         if scene is None:
             raise _fail(path, "metric", f"{metric} needs a validation scene (validation.scene)")
