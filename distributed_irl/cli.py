@@ -468,7 +468,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _report_text(report: dict[str, Any]) -> str:
-    from distributed_irl.eval.report import LABELS
+    from distributed_irl.eval.report import label
 
     lines = [f"wrote {report['path']}"]
     for scene, methods in report["summary"].items():
@@ -476,7 +476,7 @@ def _report_text(report: dict[str, Any]) -> str:
         for method, info in methods.items():
             m = info["metrics"]
             success, intimate, drift = (m[k]["mean"] for k in ("success", "intimate_intrusions", "drift_mean_m"))
-            parts.append(f"{LABELS[method]} success {success:.2f}, intimate {intimate:.1f}, drift {drift:.2f} m")
+            parts.append(f"{label(method)} success {success:.2f}, intimate {intimate:.1f}, drift {drift:.2f} m")
         lines.append(f"{scene}: " + "; ".join(parts))
     held = [c for c in report["claims"] if c["holds"] is not None]
     if held:

@@ -44,7 +44,27 @@ LABELS = {
     GROUND_TRUTH: "ground truth",
 }
 COLOURS = {"replay_irl": "#1f77b4", "det_medirl": "#ff7f0e", "sac_handcrafted": "#2ca02c", GROUND_TRUTH: "#555555"}
-IRL_METHODS = ("replay_irl", "det_medirl")
+EXTRA_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
+"""Colours of other registered objectives, in the order their names sort."""
+
+
+def method_order(names: Any) -> list[str]:
+    """The paper's methods first, in the paper's order, then any other objective by name, the ground truth last."""
+    names = set(names)
+    others = sorted(names - set(METHODS))
+    return [m for m in METHODS[:-1] if m in names] + others + [GROUND_TRUTH] * (GROUND_TRUTH in names)
+
+
+def label(method: str) -> str:
+    return LABELS.get(method, method)
+
+
+def colour(method: str) -> str:
+    if method in COLOURS:
+        return COLOURS[method]
+    return EXTRA_COLOURS[sum(map(ord, method)) % len(EXTRA_COLOURS)]
+
+
 RMSE_WINDOW = 100
 """The feature RMSE curve is a moving average over this many logged points."""
 CROWD_METRIC_COLUMNS = tuple(
@@ -96,7 +116,7 @@ def summarise(runs: list[_Run], crowd: str = "replay") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for scene in scenes:
         per_method: dict[str, Any] = {}
-        for method in METHODS:
+        for method in method_order([run.algo for run in runs] + [GROUND_TRUTH]):
             if method == GROUND_TRUTH:  # the same in every run: the first run evaluated in this crowd
                 frames = [f for f in (_rows(run, method, scene, crowd) for run in runs) if len(f)][:1]
             else:
@@ -121,7 +141,7 @@ def summarise(runs: list[_Run], crowd: str = "replay") -> dict[str, Any]:
 
 def _bar_groups(ax: Any, summary: dict[str, Any], metric: str, ylabel: str) -> None:
     scenes = list(summary)
-    methods = [m for m in METHODS if any(m in summary[s] for s in scenes)]
+    methods = method_order(m for s in scenes for m in summary[s])
     width = 0.8 / len(methods)
     for k, method in enumerate(methods):
         x = np.arange(len(scenes)) + (k - (len(methods) - 1) / 2) * width
@@ -134,8 +154,8 @@ def _bar_groups(ax: Any, summary: dict[str, Any], metric: str, ylabel: str) -> N
             width,
             yerr=np.where(np.isnan(half), 0.0, half),
             capsize=3,
-            color=COLOURS[method],
-            label=LABELS[method],
+            color=colour(method),
+            label=label(method),
         )
     ax.set_xticks(np.arange(len(scenes)), scenes)
     ax.set_xlabel("test scene")
@@ -187,15 +207,13 @@ def plot_drift(summary: dict[str, Any], dt: float, path: Path) -> None:
     scenes = list(summary)
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
     for ax, scene in zip(axes[0], scenes, strict=True):
-        for method in METHODS:
-            if method not in summary[scene]:
-                continue
+        for method in method_order(summary[scene]):
             mean = np.array(summary[scene][method]["drift_curve_m"], dtype=np.float64)
             half = np.array(summary[scene][method]["drift_curve_ci95"], dtype=np.float64)
             t = dt * np.arange(1, len(mean) + 1)
-            ax.plot(t, mean, color=COLOURS[method], label=LABELS[method])
+            ax.plot(t, mean, color=colour(method), label=label(method))
             if not np.all(np.isnan(half)):
-                ax.fill_between(t, mean - half, mean + half, color=COLOURS[method], alpha=0.2)
+                ax.fill_between(t, mean - half, mean + half, color=colour(method), alpha=0.2)
         ax.set_title(f"Drift from the ground truth, {scene}")
         ax.set_xlabel("time since the episode start (s)")
         ax.set_ylabel("distance to the true position (m)")
@@ -237,7 +255,7 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
     """Feature RMSE against env interactions per IRL method; returns the final smoothed RMSE per method."""
     fig, ax = plt.subplots(figsize=(7, 4))
     finals: dict[str, Any] = {}
-    for method in IRL_METHODS:
+    for method in method_order(r.algo for r in runs):  # the methods that learn a reward log feature_rmse
         curves = _aligned([r for r in runs if r.algo == method], "env_steps", "feature_rmse")
         if curves is None:
             continue
@@ -245,9 +263,9 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
         smooth = np.stack([moving_average(row, RMSE_WINDOW) for row in y])
         mean, half = curve_band(smooth)
         steps = x.mean(axis=0)
-        ax.plot(steps, mean, color=COLOURS[method], label=LABELS[method])
+        ax.plot(steps, mean, color=colour(method), label=label(method))
         if not np.all(np.isnan(half)):
-            ax.fill_between(steps, mean - half, mean + half, color=COLOURS[method], alpha=0.2)
+            ax.fill_between(steps, mean - half, mean + half, color=colour(method), alpha=0.2)
         finals[method] = {
             "env_steps": float(steps[-1]),
             "feature_rmse": float(mean[-1]),
@@ -265,13 +283,13 @@ def plot_feature_rmse(runs: list[_Run], path: Path) -> dict[str, Any]:
 
 def plot_interactions(runs: list[_Run], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
-    for method in IRL_METHODS:
+    for method in method_order(r.algo for r in runs if r.metrics and r.metrics[-1].get("reward_updates")):
         curves = _aligned([r for r in runs if r.algo == method], "reward_updates", "env_steps")
         if curves is None:
             continue
         x, y = curves
         keep = x[0] > 0
-        ax.plot(x[0][keep], y.mean(axis=0)[keep], marker=".", color=COLOURS[method], label=LABELS[method])
+        ax.plot(x[0][keep], y.mean(axis=0)[keep], marker=".", color=colour(method), label=label(method))
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("IRL iterations (reward updates, log scale)")
@@ -287,7 +305,7 @@ def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
     first: dict[str, _Run] = {}
     for run in runs:
         first.setdefault(run.algo, run)
-    methods = [m for m in METHODS if m in first]
+    methods = method_order(first)
     cfg = runs[0].cfg
     scene_data = load_scene(scene, cfg.data)
     gt = _rows(runs[0], GROUND_TRUTH, scene).sort_values(["success", "episode_steps"], ascending=False)
@@ -315,10 +333,10 @@ def write_episode_video(runs: list[_Run], scene: str, path: Path) -> list[int]:
         length = max(len(t) for t in tracks)
         for step in range(0, length, 2):  # every other frame: half the file, same motion
             row = []
-            for label, shots in zip([GROUND_TRUTH, *methods], tracks, strict=True):
+            for method, shots in zip([GROUND_TRUTH, *methods], tracks, strict=True):
                 frame = shots[min(step, len(shots) - 1)]
                 frame = cv2.resize(frame, (frame.shape[1] // 2, frame.shape[0] // 2), interpolation=cv2.INTER_AREA)
-                _caption(frame, LABELS[label])
+                _caption(frame, label(method))
                 row.append(frame)
             frames.append(np.concatenate(row, axis=1))
     write_video(frames, path, fps=scene_data.fps / 2)
@@ -366,7 +384,7 @@ def _claims(summary: dict[str, Any]) -> list[dict[str, Any]]:
                 {
                     "scene": scene,
                     "metric": metric,
-                    "claim": f" {sign} ".join(LABELS[m] for m in order),
+                    "claim": f" {sign} ".join(label(m) for m in order),
                     "values": dict(zip(order, values, strict=True)),
                     "holds": holds,
                 }
@@ -413,7 +431,7 @@ def _header_lines(report: dict[str, Any]) -> list[str]:
     lines += ["| method | seeds | runs | env steps per run | training wall time per run (s) |", "|---|---|---|---|---|"]
     for method, info in report["methods"].items():
         lines.append(
-            f"| {LABELS[method]} | {info['seeds']} | {', '.join(info['runs'])} | "
+            f"| {label(method)} | {info['seeds']} | {', '.join(info['runs'])} | "
             f"{info['env_steps']:,.0f} | {info['wall_time_s']:.0f} |"
         )
     lines += [
@@ -438,7 +456,7 @@ def _scene_lines(scene: str, methods: dict[str, Any]) -> list[str]:
         lines.append("|---" * (len(columns) + 2) + "|")
         for method, info in methods.items():
             cells = [_cell(info["metrics"][key], fmt) for key, _, fmt in columns]
-            lines.append(f"| {LABELS[method]} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label(method)} | {info['episodes_per_seed']} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
 
@@ -465,7 +483,7 @@ def _reactive_crowd_lines(summary: dict[str, Any], reactive: dict[str, Any]) -> 
                 if stats is None:
                     continue
                 cells = [_cell(stats["metrics"][key], fmt) for key, _, fmt in crowd_columns]
-                lines.append(f"| {LABELS[method]} | {crowd} | " + " | ".join(cells) + " |")
+                lines.append(f"| {label(method)} | {crowd} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
 
@@ -486,7 +504,7 @@ def _feature_rmse_lines(finals: dict[str, Any]) -> list[str]:
     for method, final in finals.items():
         level = final["levels_off_env_steps"]
         lines.append(
-            f"- {LABELS[method]}: {final['feature_rmse']:.4f} after {final['env_steps']:,.0f} env steps; "
+            f"- {label(method)}: {final['feature_rmse']:.4f} after {final['env_steps']:,.0f} env steps; "
             + (
                 f"90 % of its improvement made by {level:,.0f} env steps"
                 if level is not None and np.isfinite(level)
@@ -521,7 +539,7 @@ def write_report(run_dirs: list[Path], out_dir: Path, command: str | None = None
         figures["crowds.png"] = "Replay and reactive crowd"
         plot_crowds(summary, reactive, out_dir / "crowds.png")
     methods: dict[str, Any] = {}
-    for method in METHODS[:-1]:
+    for method in method_order(r.algo for r in runs):
         group = [r for r in runs if r.algo == method]
         if group:
             last = [r.metrics[-1] if r.metrics else {} for r in group]

@@ -230,3 +230,13 @@ def test_replay_punishes_the_recorded_paths_walked_10_percent_slower(
     with pytest.raises(SystemExit):
         main(["data", "tolerance", "--paces", "1,0", *paths])
     assert "expected positive paces like 0.9,1,1.1, got '1,0'" in capsys.readouterr().err
+
+
+def test_the_report_orders_and_labels_any_registered_objective() -> None:
+    from distributed_irl.eval.report import COLOURS, GROUND_TRUTH, colour, label, method_order
+
+    names = ["toy_b", GROUND_TRUTH, "sac_handcrafted", "toy_a", "replay_irl"]
+    assert method_order(names) == ["replay_irl", "sac_handcrafted", "toy_a", "toy_b", GROUND_TRUTH]
+    assert method_order(["det_medirl"]) == ["det_medirl"]
+    assert (label("replay_irl"), label("toy_a")) == ("ReplayIRL", "toy_a")  # a new objective goes by its name
+    assert colour("toy_a") == colour("toy_a") and colour("toy_a") not in COLOURS.values()
