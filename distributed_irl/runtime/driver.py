@@ -1,4 +1,4 @@
-"""The actor-learner runtime on Ray, its driver loop: the same shells as serial mode, each in its own process.
+"""The actor-learner runtime on Ray, its driver: the same components as serial mode, each in its own process.
 
 Rollout workers (`RolloutWorker`) collect chunks of transitions with their policy copy and write
 each chunk into the `ReplayBuffer` actor themselves; the driver only schedules them and reads a
@@ -13,6 +13,9 @@ Faults: a rollout worker whose process dies is restarted by Ray (`max_restarts`)
 latest weights with its next chunk; a learner or replay actor that dies makes the driver rebuild
 all three from the last checkpoint (replay snapshot included). A killed driver is continued with
 `--resume`. Checkpoints are taken at a consistent cut: the driver drains every call in flight.
+
+`RayTrainer.run` is the loop; each of its steps is a method: `launch_workers`, `launch_learners`,
+`on_result` (`on_chunk`, `on_learner_result`, `on_death`), `drain`, `rebuild`, `cut_checkpoint`.
 """
 
 from __future__ import annotations
