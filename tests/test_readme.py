@@ -36,7 +36,16 @@ _INLINE = re.compile(r"`([^`\n]+)`")
 _LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 _CONFIG_KEY = re.compile(r"(?<![\w./-])((?:data|env|features|sac|irl|replay|train|runtime)(?:\.[\w<>*]+)+)(?![\w(])")
 _FILE_SUFFIXES = {"arrow", "csv", "gif", "json", "jsonl", "md", "mp4", "onnx", "parquet", "png", "pt", "py", "txt"}
-_SUBPACKAGE = r"(?:actors|algos|data|envs|eval|features|nets|runtime)/"
+# The package's folders, nested ones first (`runtime/bench/` before `runtime/`): a short module path starts with one.
+_SUBPACKAGE = "|".join(
+    sorted(
+        (
+            f"{init.parent.relative_to(REPO / 'distributed_irl').as_posix()}/"
+            for init in (REPO / "distributed_irl").rglob("*/__init__.py")
+        ),
+        key=lambda folder: (-folder.count("/"), folder),
+    )
+)
 _MODULE_FILE = re.compile(rf"((?:distributed_irl/)?(?:{_SUBPACKAGE})?\w+\.py)(?::(\w+))?")
 _CLI = re.compile(r"(?<![\w/.-])distributed-irl(?=\s)([^`#\n]*)")
 # A Python block that trains (and so evaluates or starts Ray) is an end-to-end run.
