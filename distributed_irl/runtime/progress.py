@@ -77,11 +77,12 @@ class Counters:
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Counters:
-        """The counters of a checkpoint written by `checkpoint_state`."""
+        """The counters of a checkpoint written by `checkpoint_state` (or by a serial run that counted only its
+        env steps: all of them are taken as inserted, which the replay's own count replaces at the next step)."""
         reward = state["reward"]["num_updates"] if state["reward"] is not None else 0
         return cls(
-            int(state["inserted"]),
-            int(state["rollout_steps"]),
+            int(state.get("inserted", state["env_steps"])),
+            int(state.get("rollout_steps", 0)),
             int(state["sac"]["num_updates"]),
             int(reward),
             float(state["elapsed_s"]),
