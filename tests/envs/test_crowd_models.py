@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -180,36 +178,6 @@ def test_a_crowd_registered_in_a_test_file_trains_serially_to_its_budget(standin
         "crowd_present": (1, width),
         "crowd_displacement_max": (1, width),
     }
-
-
-@pytest.mark.ray
-@pytest.mark.slow
-def test_a_crowd_registered_in_a_test_file_trains_in_local_mode(
-    standing: str, ray_local: Any, tiny_cfg: Callable
-) -> None:
-    """The rollout worker's process gets the crowd with the config (`registry.plugins`); this file is pickled by
-    value, as a script's crowd would be."""
-    from distributed_irl.runtime.driver import train_ray
-
-    ray_local.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    try:
-        cfg = tiny_cfg(
-            "train.log_every=50",
-            "train.checkpoint_every=200",
-            "train.iterations=200",
-            f"env.crowd={standing}",
-            "train.name=standing-local",
-            "runtime.chunk_steps=16",
-            "runtime.error_buffer=32",
-            "runtime.worker_cpus=0.25",
-            "runtime.reward_cpus=0.25",
-        )
-        run_dir, last = train_ray(cfg, mode="local", progress=False)
-    finally:
-        ray_local.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
-    assert last["iteration"] == 200 and last["env_steps"] == 200 and last["sac_updates"] == 100
-    assert load_config(run_dir / "config.yaml").env.crowd == standing
-    assert any("success_rate" in m for m in read_metrics(run_dir))  # episodes ran to their end in the worker
 
 
 def test_a_rollout_worker_restores_the_crowds_own_state_exactly(

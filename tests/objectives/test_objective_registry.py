@@ -1,5 +1,6 @@
-"""A toy objective registered from this file alone trains in serial and local Ray mode; the built-ins
-are the three registrations; an unknown name is one line naming `train.algo`."""
+"""A toy objective registered from this file alone trains in serial and local Ray mode (in local mode
+beside a crowd model registered here too); the built-ins are the three registrations; an unknown name is
+one line naming `train.algo`."""
 
 from __future__ import annotations
 
@@ -11,16 +12,18 @@ import pytest
 
 from distributed_irl.algos.reward_model import RewardModel
 from distributed_irl.config import ConfigError, load_config
+from distributed_irl.envs.crowds import ReplayCrowd
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.objectives import Objective, make_objective
 from distributed_irl.objectives.det_medirl import DetMEDIRL
 from distributed_irl.objectives.replay_irl import ReplayIRL
 from distributed_irl.objectives.sac_handcrafted import SACHandcrafted
-from distributed_irl.registry import OBJECTIVES
+from distributed_irl.registry import CROWDS, OBJECTIVES
 from distributed_irl.runs import read_metrics
 from distributed_irl.types import EpisodeBatch
 
 TOY = "toy_feature_matching"
+CROWD = "recorded_again"
 
 
 class FeatureMatching(Objective):
@@ -38,11 +41,22 @@ class FeatureMatching(Objective):
         return {"toy_reward_gap": float(gap.detach()), "reward_lr": lr}
 
 
+class RecordedCrowd(ReplayCrowd):
+    """The recorded crowd under a name of this file's: a crowd model the rollout workers know only from here."""
+
+
 @pytest.fixture
 def toy() -> Iterator[str]:
     OBJECTIVES.register(TOY, FeatureMatching)
     yield TOY
     OBJECTIVES.unregister(TOY)
+
+
+@pytest.fixture
+def toy_crowd() -> Iterator[str]:
+    CROWDS.register(CROWD, RecordedCrowd)
+    yield CROWD
+    CROWDS.unregister(CROWD)
 
 
 OVERRIDES = (
@@ -97,16 +111,19 @@ def test_a_toy_objective_from_this_file_trains_in_serial_mode(toy: str, tiny_cfg
 
 @pytest.mark.ray
 @pytest.mark.slow
-def test_a_toy_objective_from_this_file_trains_in_local_mode(toy: str, ray_local: Any, tiny_cfg: Any) -> None:
+def test_a_toy_objective_and_crowd_from_this_file_train_in_local_mode(
+    toy: str, toy_crowd: str, ray_local: Any, tiny_cfg: Any
+) -> None:
     from distributed_irl.runtime.driver import train_ray
 
-    # The actors' processes get the toy with the config (`registry.plugins`); this file is pickled by
-    # value, as a script's objective would be, so they need not import it.
+    # The actors' processes get the toys with the config (`registry.plugins`): the reward learner the
+    # objective, the rollout worker the crowd. This file is pickled by value, as a script would be.
     ray_local.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     try:
         cfg = tiny_cfg(
             *OVERRIDES,
             f"train.algo={toy}",
+            f"env.crowd={toy_crowd}",
             "train.name=toy-local",
             "runtime.chunk_steps=16",
             "runtime.error_buffer=32",
@@ -117,3 +134,4 @@ def test_a_toy_objective_from_this_file_trains_in_local_mode(toy: str, ray_local
     finally:
         ray_local.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     _check_run(cfg, run_dir, last)
+    assert load_config(run_dir / "config.yaml").env.crowd == toy_crowd
