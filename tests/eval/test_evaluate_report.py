@@ -127,17 +127,26 @@ def test_evaluate_and_report_refuse_unfit_runs(
     assert not (tmp_path / "r" / "report.md").exists()
 
 
+def _reproduce(out: Path) -> subprocess.CompletedProcess[str]:
+    """scripts/reproduce_paper.sh at the smoke scale, two seeds, into `out`."""
+    env = {**os.environ, "DISTRIBUTED_IRL": str(REPO / ".venv" / "bin" / "distributed-irl")}
+    command = [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)]
+    return subprocess.run(command, capture_output=True, text=True, env=env, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def smoke_reproduction(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """One smoke reproduction, read by the two tests below (the second runs it again)."""
+    out = tmp_path_factory.mktemp("reproduce") / "smoke"
+    return out, _reproduce(out)
+
+
 @pytest.mark.ray
 @pytest.mark.slow
-def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
-    out = tmp_path / "smoke"
-    env = {**os.environ, "DISTRIBUTED_IRL": str(REPO / ".venv" / "bin" / "distributed-irl")}
-
-    def reproduce() -> subprocess.CompletedProcess[str]:
-        command = [str(REPO / "scripts" / "reproduce_paper.sh"), "--scale", "smoke", "--seeds", "2", "--out", str(out)]
-        return subprocess.run(command, capture_output=True, text=True, env=env, timeout=900)
-
-    result = reproduce()
+def test_reproduce_smoke_trains_evaluates_and_reports(
+    smoke_reproduction: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, result = smoke_reproduction
     assert result.returncode == 0, result.stderr[-2000:]
     report = json.loads((out / "report" / "report.json").read_text())
     assert {m: info["seeds"] for m, info in report["methods"].items()} == {
@@ -147,10 +156,17 @@ def test_reproduce_smoke_trains_evaluates_and_reports(tmp_path: Path) -> None:
     }
     assert set(report["summary"]) == {"students003", "zara"}
     assert re.search(r"trained 6 runs in \d+ s", result.stdout)
-    # Running it again continues: every run is already at its budget and evaluated, so neither is redone.
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_reproduce_run_again_redoes_nothing(smoke_reproduction: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    """Running it again continues: every run is already at its budget and evaluated, so neither is redone."""
+    out, first = smoke_reproduction
+    assert first.returncode == 0, first.stderr[-2000:]
     kept = sorted(out.glob("runs/*/eval/*")) + sorted(out.glob("runs/*/checkpoints/*/*"))
     stamps = {path: path.stat().st_mtime_ns for path in kept}
-    again = reproduce()
+    again = _reproduce(out)
     assert again.returncode == 0, again.stderr[-2000:]
     assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000600"
     assert len(kept) >= 6 * 3 and {path: path.stat().st_mtime_ns for path in kept} == stamps
