@@ -28,6 +28,8 @@ class Registry:
         self.key = key
         self.what = what
         self._entries: dict[str, Any] = {}
+        self.builtins: frozenset[str] = frozenset()
+        """The names registered in this module, which every process knows."""
 
     def register(self, name: str, entry: Any) -> None:
         if not name or not isinstance(name, str):
@@ -56,26 +58,29 @@ class Registry:
         return entry
 
     def plugin(self, name: str) -> dict[str, Any]:
-        """{name: entry} when `name` was registered as an object outside this module, else {}: what
-        another process needs to register before it can look `name` up."""
-        entry = self._entries.get(name)
-        builtin = isinstance(entry, str) or getattr(entry, "__module__", "").startswith("distributed_irl.")
-        return {} if entry is None or builtin else {name: entry}
+        """{name: entry} when `name` was registered outside this module, else {}: what another process needs
+        to register before it can look `name` up."""
+        if name in self.builtins or name not in self._entries:
+            return {}
+        return {name: self._entries[name]}
 
 
 OBJECTIVES = Registry("train.algo", "objective")
 OBJECTIVES.register("replay_irl", "distributed_irl.objectives.replay_irl:ReplayIRL")
 OBJECTIVES.register("det_medirl", "distributed_irl.objectives.det_medirl:DetMEDIRL")
 OBJECTIVES.register("sac_handcrafted", "distributed_irl.objectives.sac_handcrafted:SACHandcrafted")
+OBJECTIVES.builtins = frozenset(OBJECTIVES.names())
 
 CROWDS = Registry("env.crowd", "crowd model")
 CROWDS.register("replay", "distributed_irl.envs.crowds:ReplayCrowd")
 CROWDS.register("social_force", "distributed_irl.envs.crowds:SocialForceCrowd")
+CROWDS.builtins = frozenset(CROWDS.names())
 
 
 def plugins(algo: str, crowd: str) -> dict[str, dict[str, Any]]:
     """The non-built-in entries a config uses, keyed by registry key, for `install_plugins`."""
-    return {reg.key: reg.plugin(name) for reg, name in ((OBJECTIVES, algo), (CROWDS, crowd)) if reg.plugin(name)}
+    entries = {reg.key: reg.plugin(name) for reg, name in ((OBJECTIVES, algo), (CROWDS, crowd))}
+    return {key: entry for key, entry in entries.items() if entry}
 
 
 def install_plugins(entries: dict[str, dict[str, Any]]) -> None:

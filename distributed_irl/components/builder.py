@@ -38,7 +38,8 @@ class Builder:
         self.schedule = self.objective.schedule()
         self.obs_dim = feature_dim(cfg.features)
         self.worker_seeds = self.seeds().workers
-        """Spawned once per worker in worker order, so worker `i` gets the same seed in every runtime."""
+        """`worker_kwargs` spawns `num_workers` children from it per call, in worker order: worker i of n gets
+        child i * (n + 1), in every runtime."""
 
     def seeds(self) -> RunSeeds:
         return RunSeeds(*np.random.SeedSequence(self.cfg.seed).spawn(4))

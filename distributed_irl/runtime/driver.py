@@ -126,11 +126,13 @@ class RayTrainer:
         """The calls in flight: what each is, and the worker it went to (for a learner, the updates it asks)."""
         self.draining = False
         self.reward_starved = False
-        """A reward call answered short outside a checkpoint's cut: the budget is in and no episode completed,
-        so no reward update can ever be made (a serial run ends with none too)."""
+        """A reward call answered short outside a checkpoint's cut: the budget is in and the ring holds no whole
+        episode, so no reward update can ever be made (a serial run ends with none too)."""
         self.sac_launched = self.reward_launched = 0
         """Updates asked of the learners (made, or in flight)."""
         self.chunk_size = rt.chunk_steps * cfg.train.num_envs
+        self.meter: Progress | None = None
+        """The running loop's progress bar and rates (`run`)."""
 
     def _start_stateful_actors(self) -> None:
         rt = self.cfg.runtime
@@ -213,7 +215,6 @@ class RayTrainer:
         )
 
     def load_state_dict(self, state: dict[str, Any], replay_path: Path | None) -> None:
-        self.counters = Counters.from_state(state)
         self.window.load_state_dict(state["episodes"])
         calls = [
             self.sac.load_state_dict.remote(state["sac"]),
@@ -222,6 +223,7 @@ class RayTrainer:
         if self.reward is not None:
             calls.append(self.reward.load_state_dict.remote(state["reward"]))
         ray.get(calls)
+        self.counters = Counters.from_state(state, ray.get(self.replay.counters.remote())["inserted"])
         self._publish()
 
     def rebuild_from_checkpoint(self, reason: str) -> None:
@@ -419,6 +421,8 @@ class RayTrainer:
         self.draining = self.reward_starved = False  # the rebuilt actors start from the checkpoint's counts
         self.rebuild_from_checkpoint(reason)
         self.relaunch_from_counters()
+        if self.meter is not None:
+            self.meter.restart(self.counters)
 
     def step(self) -> None:
         """Launch what the schedule allows, then take the results that arrive within a second."""
@@ -451,7 +455,7 @@ class RayTrainer:
         """Train to the budget: schedule the actors, log every `log_every`, checkpoint every `checkpoint_every`."""
         train = self.cfg.train
         self.event("actors_placed", **self.placement())
-        progress = Progress(train, f"{train.algo} (ray)", self.counters, self.schedule, self.progress)
+        progress = self.meter = Progress(train, f"{train.algo} (ray)", self.counters, self.schedule, self.progress)
         self.relaunch_from_counters()  # a resumed run starts from its counters
         line: dict[str, Any] = {}
         last = time.perf_counter()

@@ -31,7 +31,7 @@ class Counters:
     """A run's counts: what its metrics lines report and its checkpoints hold."""
 
     inserted: int = 0
-    """Transitions in the replay."""
+    """Transitions inserted into the replay in all (the ring keeps the latest `replay.capacity`)."""
     rollout_steps: int = 0
     """Env steps of fresh roll-outs (det-MEDIRL's), which do not go through the replay."""
     sac_updates: int = 0
@@ -76,13 +76,15 @@ class Counters:
         }
 
     @classmethod
-    def from_state(cls, state: dict[str, Any]) -> Counters:
-        """The counters of a checkpoint written by `checkpoint_state` (or by a serial run that counted only its
-        env steps: all of them are taken as inserted, which the replay's own count replaces at the next step)."""
+    def from_state(cls, state: dict[str, Any], replay_inserted: int) -> Counters:
+        """The counters of a checkpoint written by `checkpoint_state`; `replay_inserted`, the restored replay's
+        own count, stands in for a serial checkpoint that counted only its env steps (the rest of which were
+        roll-outs)."""
         reward = state["reward"]["num_updates"] if state["reward"] is not None else 0
+        inserted = int(state.get("inserted", replay_inserted))
         return cls(
-            int(state.get("inserted", state["env_steps"])),
-            int(state.get("rollout_steps", 0)),
+            inserted,
+            int(state.get("rollout_steps", int(state["env_steps"]) - inserted)),
             int(state["sac"]["num_updates"]),
             int(reward),
             float(state["elapsed_s"]),
@@ -179,6 +181,10 @@ class Progress:
 
     def checkpoint_due(self, iteration: int, done: bool) -> bool:
         return self.next_checkpoint <= iteration < self.train.iterations or done
+
+    def restart(self, counters: Counters) -> None:
+        """Measure the next rates from `counters` (a rebuild took the run back to its checkpoint's)."""
+        self.mark = (counters.elapsed_s, counters.progress(self.schedule))
 
     def rates(self, counters: Counters) -> dict[str, float]:
         """Each count's rate since the last line, over training time; starts the next span."""

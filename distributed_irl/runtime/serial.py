@@ -131,13 +131,13 @@ class SerialTrainer:
         )
 
     def load_state_dict(self, state: dict[str, Any], replay_path: Path | None) -> None:
-        self.counters = Counters.from_state(state)
+        self.replay.restore(replay_path, state["replay"])
+        self.counters = Counters.from_state(state, self.replay.num_inserted)
         self.window.load_state_dict(state["episodes"])
         self.sac.load_state_dict(state["sac"])
         if self.reward is not None:
             self.reward.load_state_dict(state["reward"])
             self.reward.set_policy_weights(self.sac.weights())
-        self.replay.restore(replay_path, state["replay"])
         if state["workers"]:
             self.worker.load_state_dict(state["workers"][0])
         self.worker.set_weights(self.sac.weights())

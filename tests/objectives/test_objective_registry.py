@@ -18,7 +18,7 @@ from distributed_irl.objectives import Objective, make_objective
 from distributed_irl.objectives.det_medirl import DetMEDIRL
 from distributed_irl.objectives.replay_irl import ReplayIRL
 from distributed_irl.objectives.sac_handcrafted import SACHandcrafted
-from distributed_irl.registry import CROWDS, OBJECTIVES
+from distributed_irl.registry import CROWDS, OBJECTIVES, plugins
 from distributed_irl.runs import read_metrics
 from distributed_irl.types import EpisodeBatch
 
@@ -93,6 +93,22 @@ def test_an_unknown_objective_is_one_line_naming_the_key() -> None:
     message = str(error.value)
     assert message.startswith("override 'train.algo=airl': train.algo: must be one of [") and "\n" not in message
     assert "'replay_irl'" in message and "'airl'" in message
+
+
+def test_every_name_registered_outside_the_registry_module_travels_to_the_actors(toy: str) -> None:
+    assert plugins("replay_irl", "replay") == {}  # built-ins: every process knows them
+    assert plugins(toy, "replay") == {"train.algo": {toy: FeatureMatching}}
+    # A package class under a new name, and an entry point string, travel too (as themselves).
+    CROWDS.register("recorded_twice", ReplayCrowd)
+    OBJECTIVES.register("by_path", "tests.objectives.test_objective_registry:FeatureMatching")
+    try:
+        assert plugins("by_path", "recorded_twice") == {
+            "train.algo": {"by_path": "tests.objectives.test_objective_registry:FeatureMatching"},
+            "env.crowd": {"recorded_twice": ReplayCrowd},
+        }
+    finally:
+        CROWDS.unregister("recorded_twice")
+        OBJECTIVES.unregister("by_path")
 
 
 def test_a_registered_name_is_taken_once(toy: str) -> None:

@@ -30,6 +30,7 @@ from distributed_irl.config import ExperimentConfig, save_config
 from distributed_irl.data.scenes import write_parquet_atomic
 from distributed_irl.eval.evaluate import Evaluator, PolicySpec
 from distributed_irl.eval.metrics import seed_means
+from distributed_irl.registry import install_plugins, plugins
 from distributed_irl.runs import latest_checkpoint, load_run_config, write_text_atomic
 from distributed_irl.runtime.driver import train_ray
 from distributed_irl.runtime.placement import actor_bundles, connect
@@ -93,8 +94,10 @@ def _numbers(line: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def run_trial(params: dict[str, Any], sweep: SweepConfig, runs_dir: str) -> None:
-    """One trial: the training function of `train`, reporting every metrics line to Tune."""
+def run_trial(params: dict[str, Any], sweep: SweepConfig, runs_dir: str, entries: dict[str, Any]) -> None:
+    """One trial: the training function of `train`, reporting every metrics line to Tune. `entries` are the
+    base config's registered entries that are not built-ins (`registry.plugins`), registered here first."""
+    install_plugins(entries)
     name = f"trial-{tune.get_context().get_trial_id()}"
     run_dir = Path(runs_dir) / name
     if (run_dir / "config.yaml").exists() and latest_checkpoint(run_dir) is None:
@@ -120,8 +123,11 @@ def run_trial(params: dict[str, Any], sweep: SweepConfig, runs_dir: str) -> None
 
 def _tuner(sweep: SweepConfig, resume: bool, verbose: int) -> tune.Tuner:
     root = sweep_dir(sweep)
+    base = sweep.base_cfg
+    entries = plugins(base.train.algo, base.env.crowd)
     trainable = tune.with_resources(
-        tune.with_parameters(run_trial, sweep=sweep, runs_dir=str(root / "runs")), trial_resources(sweep)
+        tune.with_parameters(run_trial, sweep=sweep, runs_dir=str(root / "runs"), entries=entries),
+        trial_resources(sweep),
     )
     if resume:
         if not tune.Tuner.can_restore(str(root / TUNE_DIR)):
