@@ -54,7 +54,7 @@ class SACLearner:
             self.reward_version = weights.version
 
     def relabel(self, batch: TransitionBatch) -> TransitionBatch:
-        if self.reward_net is None or self.relabelling is None:
+        if self.relabelling is None or self.reward_net is None:  # the env's rewards (both None together)
             return batch
         terminated = batch.terminated if self.relabelling.absorbing else None
         rewards = relabel_rewards(

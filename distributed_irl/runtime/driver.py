@@ -95,7 +95,6 @@ class RayTrainer:
         rt = cfg.runtime
         self.build = Builder(cfg)
         self.schedule = self.build.schedule
-        self.reward_data = self.build.objective.reward_data
         self.plugins = plugins(cfg.train.algo, cfg.env.crowd)
         self.placements = _bundle_placements(cfg)
         # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
@@ -159,10 +158,6 @@ class RayTrainer:
     @property
     def iteration(self) -> int:
         return self.schedule.iteration(self.counters.inserted, self.counters.reward_updates)
-
-    @property
-    def env_steps(self) -> int:
-        return self.counters.env_steps
 
     def done(self) -> bool:
         """The budget is in and the learners made every update it pays for (or, for a reward learner that
@@ -233,7 +228,7 @@ class RayTrainer:
         for handle in (self.sac, self.reward, self.replay):
             if handle is not None:
                 ray.kill(handle, no_restart=True)
-        before = self.env_steps
+        before = self.counters.env_steps
         self._start_stateful_actors()
         folder = latest_checkpoint(self.run_dir)
         if folder is not None:
@@ -248,7 +243,7 @@ class RayTrainer:
             "learners_restored",
             reason=reason,
             checkpoint=folder.name if folder else None,
-            lost_transitions=before - self.env_steps,  # collected since the checkpoint: collected again
+            lost_transitions=before - self.counters.env_steps,  # collected since the checkpoint: collected again
         )
 
     # ------------------------------------------------------------------ the loop
@@ -259,7 +254,7 @@ class RayTrainer:
     def launch_workers(self) -> None:
         """Send each idle worker a chunk while the budget and the replay's rate limits have room for it (a
         worker whose process died is pinged until it answers); a roll-out objective's roll-outs go alone."""
-        if self.reward_data == "rollouts" and self.in_flight(Call.ROLLOUT):
+        if self.schedule.reward_data == "rollouts" and self.in_flight(Call.ROLLOUT):
             return
         busy = {i for kind, i in self.pending.values() if kind in WORKER_CALLS}
         room = self.schedule.env_step_budget - self.counters.inserted - self.chunk_size * self.in_flight(Call.CHUNK)
@@ -294,7 +289,7 @@ class RayTrainer:
             return
         if self.reward_starved:
             return
-        if self.reward_data == "replay":
+        if self.schedule.reward_data == "replay":
             count = min(rt.reward_updates_per_call, schedule.reward_updates - self.reward_launched)
             self.pending[self.reward.train.remote(count, self.policy_ref)] = (Call.REWARD, count)
             self.reward_launched += count

@@ -65,16 +65,6 @@ class Counters:
             "worker_restarts": restarts,
         }
 
-    def state_dict(self, schedule: Schedule) -> dict[str, Any]:
-        """The checkpoint's counters (`iteration` and `env_steps` for readers of the checkpoint)."""
-        return {
-            "iteration": schedule.iteration(self.inserted, self.reward_updates),
-            "inserted": self.inserted,
-            "rollout_steps": self.rollout_steps,
-            "env_steps": self.env_steps,
-            "elapsed_s": self.elapsed_s,
-        }
-
     @classmethod
     def from_state(cls, state: dict[str, Any], replay_inserted: int) -> Counters:
         """The counters of a checkpoint written by `checkpoint_state`; `replay_inserted`, the restored replay's
@@ -103,7 +93,11 @@ def checkpoint_state(
     """One checkpoint state for serial and Ray runs: counters, recent episodes, each component's state
     (`workers` empty in Ray runs, whose restarted workers start afresh)."""
     return {
-        **counters.state_dict(schedule),
+        "iteration": schedule.iteration(counters.inserted, counters.reward_updates),  # for readers of the checkpoint
+        "inserted": counters.inserted,
+        "rollout_steps": counters.rollout_steps,
+        "env_steps": counters.env_steps,
+        "elapsed_s": counters.elapsed_s,
         "episodes": window.state_dict(),
         "sac": sac,
         "reward": reward,

@@ -49,7 +49,6 @@ class SerialTrainer:
         torch.set_num_threads(cfg.train.torch_threads)
         build = Builder(cfg)
         self.schedule = build.schedule
-        self.reward_data = build.objective.reward_data
         self.sac = build.sac_learner()
         self.reward = build.reward_learner()
         if self.reward is not None:  # the learners start from each other's initial weights
@@ -102,13 +101,13 @@ class SerialTrainer:
     def iterate(self) -> None:
         """One iteration: an env step of every env with its updates, or for an objective that learns from
         fresh roll-outs, the env steps of one reward block and that reward update."""
-        if self.reward_data == "rollouts":
+        if self.schedule.reward_data == "rollouts":
             while not self.replay.take_turn("reward"):
                 self.env_step()
             self.rollout_reward_update()
             return
         self.env_step()
-        if self.reward_data == "replay":
+        if self.schedule.reward_data == "replay":
             self.replay_reward_updates()
 
     # ------------------------------------------------------------------ logging and checkpoints
