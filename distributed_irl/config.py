@@ -554,6 +554,10 @@ class RuntimeConfig:
     """CPUs the SAC learner reserves."""
     reward_cpus: float = 0.5
     """CPUs the reward learner reserves."""
+    pin_sac_learner: bool = True
+    """Local mode: keep the first int(sac_cpus) cores for the SAC learner's update thread and every other process
+    of the run off them (when the machine has a core to spare and the run starts its own Ray). Set false when
+    several local-mode trainings share one machine, or they all pin to the same cores."""
     max_worker_restarts: int = 3
     """Times Ray restarts a rollout worker whose process died."""
     address: str = "auto"

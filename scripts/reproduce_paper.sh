@@ -66,6 +66,10 @@ case "$scale" in
         ;;
     *) echo "$0: error: --scale must be smoke, reduced, paper or full; $usage" >&2; exit 2 ;;
 esac
+# Several local-mode runs at once would each pin their SAC learner to the same core (runtime.pin_sac_learner).
+if [[ "$mode" == local && "$jobs" -gt 1 ]]; then
+    common+=(runtime.pin_sac_learner=false)
+fi
 out="${out:-$repo/reproduce/$scale}"
 mkdir -p "$out/runs" "$out/logs"
 out="$(cd "$out" && pwd)"

@@ -40,10 +40,10 @@ from distributed_irl.config import ExperimentConfig
 from distributed_irl.registry import plugins
 from distributed_irl.replay import ReplayBuffer
 from distributed_irl.runs import MetricsLogger, latest_checkpoint, load_checkpoint, save_checkpoint
-from distributed_irl.runtime.placement import _bundle_placements, connect, start_actor
+from distributed_irl.runtime.placement import _bundle_placements, connect, off_cores, sac_cores, start_actor
 from distributed_irl.runtime.progress import Counters, MetricsWindow, Progress, checkpoint_state
 from distributed_irl.runtime.ray_actors import _RewardLearner, _RolloutWorker, _SACLearner
-from distributed_irl.runtime.serial import finished_line, start_run
+from distributed_irl.runtime.serial import Restored, finished_line, start_run
 from distributed_irl.types import Weights
 
 _WAIT_S = 0.05
@@ -88,8 +88,12 @@ class WorkerSlot:
 class RayTrainer:
     """The driver: starts the actors, moves chunks, schedules learner calls, logs and checkpoints."""
 
-    def __init__(self, cfg: ExperimentConfig, run_dir: Path, progress: bool = True) -> None:
+    def __init__(
+        self, cfg: ExperimentConfig, run_dir: Path, progress: bool = True, sac_cores: frozenset[int] | None = None
+    ) -> None:
         self.cfg = cfg
+        self.sac_cores = sac_cores
+        """The cores the SAC learner's update thread is pinned to (`placement.sac_cores`), or None."""
         self.run_dir = run_dir
         self.progress = progress
         rt = cfg.runtime
@@ -141,7 +145,7 @@ class RayTrainer:
         self.replay = start_actor(ReplayBuffer, {"num_cpus": 0, "scheduling_strategy": here}, **kwargs)
         sac_at, reward_at = [*self.placements[rt.num_rollout_workers :], {}][:2]  # SAC, then reward (if any)
         args = (self.cfg, self.replay, self.plugins)
-        self.sac = start_actor(_SACLearner, {"num_cpus": rt.sac_cpus, **sac_at}, *args)
+        self.sac = start_actor(_SACLearner, {"num_cpus": rt.sac_cpus, **sac_at}, *args, cores=self.sac_cores)
         self.reward = None
         if self.build.objective.learns_reward:
             self.reward = start_actor(_RewardLearner, {"num_cpus": rt.reward_cpus, **reward_at}, *args)
@@ -183,16 +187,19 @@ class RayTrainer:
         return float(np.mean(lag)) if lag else None
 
     def placement(self) -> dict[str, Any]:
-        """The node of each actor (the first 8 hex digits of its id): where the workers and learners run."""
+        """The node of each actor (the first 8 hex digits of its id) and the cores its calls run on: where the
+        workers and learners run."""
         actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
         handles = [w.handle for w in self.workers] + list(actors.values())
         short = [node[:8] for node in ray.get([h.node_id.remote() for h in handles])]
+        cores = ray.get([h.cores.remote() for h in handles])
         here = str(ray.get_runtime_context().get_node_id())[:8]
         return {
             "driver": here,
             "replay": here,  # pinned to the driver's node (its snapshots go to the run directory)
             "workers": short[: len(self.workers)],
             **dict(zip(actors, short[len(self.workers) :])),
+            "cores": {"workers": cores[: len(self.workers)], **dict(zip(actors, cores[len(self.workers) :]))},
         }
 
     # ------------------------------------------------------------------ checkpoints
@@ -492,9 +499,24 @@ def train_ray(
     finished = finished_line(cfg, run_dir, restored)
     if finished is not None:
         return run_dir, finished
+    cores = sac_cores(cfg, mode)
+    with off_cores(cores):
+        return _train_ray(cfg, mode, run_dir, restored, resume, progress, on_log, cores)
+
+
+def _train_ray(
+    cfg: ExperimentConfig,
+    mode: str,
+    run_dir: Path,
+    restored: Restored | None,
+    resume: Path | None,
+    progress: bool,
+    on_log: Callable[[dict[str, Any], Weights], None] | None,
+    cores: frozenset[int] | None,
+) -> tuple[Path, dict[str, Any]]:
     started = connect(cfg, mode)
     try:
-        trainer = RayTrainer(cfg, run_dir, progress=progress)
+        trainer = RayTrainer(cfg, run_dir, progress=progress, sac_cores=cores)
         if restored is not None:
             trainer.load_state_dict(restored.state, restored.replay_path)
             trainer.event("resumed", checkpoint=restored.folder.name, pid=os.getpid())

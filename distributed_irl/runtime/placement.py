@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import ray
@@ -33,6 +36,32 @@ def connect(cfg: ExperimentConfig, mode: str) -> bool:
     else:
         ray.init(address=cfg.runtime.address, runtime_env=env, log_to_driver=True)
     return True
+
+
+def sac_cores(cfg: ExperimentConfig, mode: str) -> frozenset[int] | None:
+    """The cores kept for the SAC learner (`runtime.pin_sac_learner`): the first int(sac_cpus) of this process's,
+    in local mode when Ray is not yet running here and a core is left for the rest; else None."""
+    if mode != "local" or not cfg.runtime.pin_sac_learner or ray.is_initialized():
+        return None
+    if not hasattr(os, "sched_getaffinity"):  # not Linux
+        return None
+    cores, count = sorted(os.sched_getaffinity(0)), int(cfg.runtime.sac_cpus)
+    return frozenset(cores[:count]) if 1 <= count < len(cores) else None
+
+
+@contextmanager
+def off_cores(cores: frozenset[int] | None) -> Iterator[None]:
+    """This thread, and every process it starts (Ray's, whose workers inherit the mask), kept off `cores` inside
+    the block; the affinity is restored after. None: nothing changes."""
+    if cores is None:
+        yield
+        return
+    saved = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, saved - cores)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, saved)
 
 
 def start_actor(cls: type, options: dict[str, Any], *args: Any, **kwargs: Any) -> Any:

@@ -7,6 +7,7 @@ The driver (`runtime/driver.py`) creates and schedules them.
 
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
 from typing import Any, NamedTuple
@@ -38,7 +39,7 @@ class ChunkReceipt(NamedTuple):
 
 
 class _Located:
-    """Lets the driver ask an actor which node it runs on (`RayTrainer.placement`)."""
+    """Lets the driver ask an actor which node and cores it runs on (`RayTrainer.placement`)."""
 
     def node_id(self) -> str:
         return str(ray.get_runtime_context().get_node_id())
@@ -46,6 +47,10 @@ class _Located:
     def process(self) -> str:
         """Ray's id of this process (as in `ChunkReceipt.process`): the driver's check that a restart is done."""
         return str(ray.get_runtime_context().get_worker_id())
+
+    def cores(self) -> list[int] | None:
+        """The cores the thread running its calls may use (None where the OS does not say: not Linux)."""
+        return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
 
 
 class _RolloutWorker(RolloutWorker, _Located):
@@ -68,9 +73,21 @@ class _RolloutWorker(RolloutWorker, _Located):
 
 
 class _SACLearner(_Located):
-    """The SAC learner actor: pulls batches from the replay with requests kept in flight."""
+    """The SAC learner actor: pulls batches from the replay with requests kept in flight.
 
-    def __init__(self, cfg: ExperimentConfig, replay: Any, plugins: dict[str, dict[str, Any]]) -> None:
+    With `cores`, the thread that runs its calls is pinned to them (Ray's own threads in the process keep
+    their cores): with every other process of the run kept off them, nothing preempts the update.
+    """
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        replay: Any,
+        plugins: dict[str, dict[str, Any]],
+        cores: frozenset[int] | None = None,
+    ) -> None:
+        if cores is not None:
+            os.sched_setaffinity(0, cores)  # pid 0: this thread only, on Linux
         install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
         build = Builder(cfg)
@@ -97,6 +114,7 @@ class _SACLearner(_Located):
         metrics: list[dict[str, float]] = []
         backoff = _MIN_BACKOFF_S
         start, waited = time.perf_counter(), 0.0
+        relabelling = updating = updating_cpu = 0.0
         if self.request is None:
             self._ask()
         while len(metrics) < num_updates:
@@ -114,12 +132,28 @@ class _SACLearner(_Located):
                     continue
                 backoff = _MIN_BACKOFF_S
                 self.ready.extend(granted)
-            metrics.append(self.learner.update(self.ready.popleft()))
-        # The share of this call the learner spent waiting for batches: what the runtime costs the bottleneck.
-        wait_share = waited / max(time.perf_counter() - start, 1e-9)
+            began, began_cpu = time.perf_counter(), time.thread_time()
+            batch = self.learner.relabel(self.ready.popleft())
+            relabelled = time.perf_counter()
+            metrics.append(self.learner.sac.update(batch))
+            updating += time.perf_counter() - relabelled
+            updating_cpu += time.thread_time() - began_cpu
+            relabelling += relabelled - began
+        published = time.perf_counter()
+        weights = ray.put(self.learner.weights())
+        # Where this call's time went, as shares of it: what the runtime costs the bottleneck.
+        total = max(time.perf_counter() - start, 1e-9)
+        shares = {
+            "sac_wait_share": waited / total,
+            "sac_relabel_share": relabelling / total,
+            "sac_update_share": updating / total,
+            "sac_publish_share": (time.perf_counter() - published) / total,
+            # CPU time over wall time of relabel + update: below 1, the learner's core ran something else.
+            "sac_cpu_share": updating_cpu / max(updating + relabelling, 1e-9),
+        }
         for m in metrics:
-            m["sac_wait_share"] = wait_share
-        return metrics, ray.put(self.learner.weights())
+            m.update(shares)
+        return metrics, weights
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())

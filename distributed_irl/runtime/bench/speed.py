@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import time
 import warnings
@@ -148,19 +149,14 @@ def plain_sac_update(obs_dim: int, cfg: SACConfig, seed: int) -> Callable[[Any],
     return update
 
 
-def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
-    import torch
-
-    from distributed_irl.algos.reward_model import RewardModel
-    from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
+def _demo_batch(cfg: ExperimentConfig) -> tuple[Any, Any]:
+    """The demonstrations of `cfg.env.scene` and a SAC batch of `sac.batch_size` of their states, random
+    actions and rewards (an update's cost does not depend on the values)."""
     from distributed_irl.envs.demos import load_demos
-    from distributed_irl.objectives.replay_irl import ReplayIRL
     from distributed_irl.types import TransitionBatch
 
-    torch.set_num_threads(1)
     rng = np.random.default_rng(cfg.seed)
     demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
-    obs_dim = demos.features.shape[1]
     size = cfg.sac.batch_size
     rows = rng.integers(len(demos.features) - 1, size=size)
     batch = TransitionBatch(
@@ -176,31 +172,90 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         behaviour_log_prob=np.zeros(size, np.float32),
         collided=np.zeros(size, bool),
     )
+    return demos, batch
 
-    def rate(fn: Any) -> float:
-        fn()  # warm-up
-        count, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            fn()
-            count += 1
-        return count / (time.perf_counter() - start)
 
+def _rate(fn: Callable[[], Any], seconds: float) -> float:
+    """Calls of `fn` per second over `seconds`, after one warm-up call."""
+    fn()
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        fn()
+        count += 1
+    return count / (time.perf_counter() - start)
+
+
+def sac_update_rate(cfg: ExperimentConfig, seconds: float = 5.0) -> float:
+    """Updates/s of this package's SAC update at `cfg.sac` (its precision) on one core, one torch thread."""
+    import torch
+
+    from distributed_irl.algos.sac import SAC
+
+    with one_core():
+        torch.set_num_threads(1)
+        demos, batch = _demo_batch(cfg)
+        sac = SAC(demos.features.shape[1], 2, cfg.sac, seed=cfg.seed)
+        return _rate(lambda: sac.update(batch), seconds)
+
+
+def sac_update_flops(cfg: ExperimentConfig) -> int:
+    """Floating-point operations of one SAC update at `cfg.sac`, counted by torch's FlopCounterMode (matmuls:
+    2 per multiply-add, forward and backward; elementwise work is not counted)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from distributed_irl.algos.sac import SAC
+
+    demos, batch = _demo_batch(cfg)
+    sac = SAC(demos.features.shape[1], 2, dataclasses.replace(cfg.sac, precision="fp32"), seed=cfg.seed)
+    sac.update(batch)  # the optimisers' state exists from the second update on, as in training
+    with FlopCounterMode(display=False) as counter:
+        sac.update(batch)
+    return int(counter.get_total_flops())
+
+
+def gemm_gflop_per_s(rows: int, width: int, seconds: float = 2.0) -> float:
+    """This core's fp32 matmul rate on the SAC update's main shape, (rows, width) @ (width, width), one thread."""
+    import torch
+
+    a, b, out = torch.randn(rows, width), torch.randn(width, width), torch.empty(rows, width)
+    calls = 50
+
+    def multiply() -> None:
+        for _ in range(calls):
+            torch.mm(a, b, out=out)
+
+    return _rate(multiply, seconds) * calls * 2 * rows * width * width / 1e9
+
+
+def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
+    import torch
+
+    from distributed_irl.algos.reward_model import RewardModel
+    from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
+    from distributed_irl.objectives.replay_irl import ReplayIRL
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(cfg.seed)
+    demos, batch = _demo_batch(cfg)
+    obs_dim = demos.features.shape[1]
     plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
     tensor_batch = to_tensor_batch(batch)
-    plain_rate = rate(lambda: plain(tensor_batch))
+    plain_rate = _rate(lambda: plain(tensor_batch), seconds)
     sac_rates = {}
     for precision in ("fp32", "bf16"):
         with warnings.catch_warnings():  # measuring bf16 where it is slow is the point
             warnings.simplefilter("ignore")
             sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
-        sac_rates[precision] = rate(lambda sac=sac: sac.update(batch))
+        sac_rates[precision] = _rate(functools.partial(sac.update, batch), seconds)
     configured = cfg.sac.precision
+    flops = sac_update_flops(cfg)
+    gemm = gemm_gflop_per_s(cfg.sac.batch_size, cfg.sac.hidden_sizes[0], seconds=min(seconds, 2.0))
     reward = RewardModel(obs_dim, cfg.irl, seed=cfg.seed)
     objective = ReplayIRL(cfg)
     expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
     agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
     agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
-    reward_rate = rate(lambda: objective.update(reward, expert, agent, sac.policy))
+    reward_rate = _rate(lambda: objective.update(reward, expert, agent, sac.policy), seconds)
     return {
         "sac_updates_per_s": round(sac_rates[configured], 2),
         "sac_precision": configured,
@@ -209,8 +264,13 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         "cpu_has_bf16": cpu_has_bf16(),
         "plain_sac_updates_per_s": round(plain_rate, 2),
         "speedup_over_plain": round(sac_rates[configured] / plain_rate, 3),
+        "sac_flops_per_update": flops,
+        "gemm_gflop_per_s": round(gemm, 2),
+        "gemm_shape": [cfg.sac.batch_size, cfg.sac.hidden_sizes[0], cfg.sac.hidden_sizes[0]],
+        # the fp32 update's matmul work at its rate, against the bare matmul's rate (1.0: nothing but GEMMs)
+        "sac_share_of_gemm": round(flops * sac_rates["fp32"] / (gemm * 1e9), 3),
         "reward_updates_per_s": round(reward_rate, 2),
-        "sac_batch": size,
+        "sac_batch": cfg.sac.batch_size,
         "reward_episodes": cfg.irl.num_expert_episodes + cfg.irl.num_agent_episodes,
         "reward_steps_per_update": int(len(expert.obs) + len(agent.obs)),
     }
@@ -288,37 +348,108 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     """ReplayIRL in local mode and in serial mode on this machine, against the standalone SAC update rate.
 
     Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
-    averaged over the metrics lines after warm-up. The standalone rate is measured before and after
-    the runs and averaged, since a shared host's speed drifts over minutes. Run directories go to a
+    averaged over the metrics lines after warm-up. The standalone rate is measured just before and just
+    after the local run and averaged, since a shared host's speed drifts over minutes, and once more beside
+    a busy core (`sac_rate_beside_busy_core`); where that costs more than 5 %, the local ratio is judged
+    against the busy rate (`ratio_judged_against`). Local mode's SAC learner reports where its time went
+    (`local_sac_time`) and /proc what each process used (`local_cpu_cores`). Run directories go to a
     temporary folder.
     """
     import tempfile
+    from pathlib import Path
 
     from distributed_irl.runs import read_metrics
+    from distributed_irl.runtime.bench.cpu import CpuMeter
     from distributed_irl.runtime.driver import train_ray
     from distributed_irl.runtime.serial import train_serial
 
     after = _past_warmup(cfg, warmup_steps)
-    before = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
+    before = sac_update_rate(cfg)
+    busy = sac_rate_beside_busy_core(cfg)
     with tempfile.TemporaryDirectory() as root:
         local_cfg = _bench_train(cfg, root, "local", iterations, warmup_steps)
-        local_dir, _ = train_ray(local_cfg, mode="local", progress=False)
+
+        def steady() -> bool:  # past the warm-up and not yet at the final line
+            lines = [m for path in Path(root).glob("local*/metrics.jsonl") for m in _last_line(path)]
+            return bool(lines) and after < lines[-1]["iteration"] < iterations
+
+        with CpuMeter(steady) as meter:
+            local_dir, _ = train_ray(local_cfg, mode="local", progress=False)
+        later = sac_update_rate(cfg)  # next to the local run: the host's speed drifts over minutes
         local = _steady_rate(local_dir, after)
         lines = [m for m in read_metrics(local_dir) if m["iteration"] > after]
-        waits = [m["sac_wait_share"] for m in lines if "sac_wait_share" in m]
         serial_dir, _ = train_serial(_bench_train(cfg, root, "serial", iterations, warmup_steps), progress=False)
         serial = _steady_rate(serial_dir, after)
-    later = bench_learner(cfg, seconds=5.0)["sac_updates_per_s"]
     standalone = (before + later) / 2
+    interference = 1 - busy / standalone
+    reference = busy if interference > 0.05 else standalone
+    shares = ("wait", "relabel", "update", "publish", "cpu")
     return {
         "local_iterations_per_s": round(local, 2),
         "serial_iterations_per_s": round(serial, 2),
         "standalone_sac_updates_per_s": round(standalone, 2),
-        "standalone_sac_before_after": [before, later],
+        "standalone_sac_before_after": [round(before, 2), round(later, 2)],
+        "sac_rate_beside_busy_core": round(busy, 2),
+        "busy_core_cost": round(interference, 3),
         "ratio_local_to_standalone_sac": round(local / standalone, 3),
-        "local_sac_wait_share": round(float(np.mean(waits)), 4) if waits else None,
+        "ratio_judged_against": "sac_rate_beside_busy_core" if reference is busy else "standalone_sac_updates_per_s",
+        "ratio_local_to_reference": round(local / reference, 3),
+        "local_sac_time": {
+            name: round(float(np.mean([m[f"sac_{name}_share"] for m in lines])), 4)
+            for name in shares
+            if all(f"sac_{name}_share" in m for m in lines) and lines
+        },
+        "local_cpu_cores": meter.cores(),
         "num_rollout_workers": cfg.runtime.num_rollout_workers,
+        "cpus": os.cpu_count(),
     }
+
+
+def _last_line(path: Any) -> list[dict[str, Any]]:
+    """The last complete metrics line of a file being written, as a list of none or one."""
+    import json
+
+    try:
+        text = path.read_text()
+    except OSError:
+        return []
+    complete = text[: text.rfind("\n")].rsplit("\n", 1)[-1]
+    try:
+        return [json.loads(complete)] if complete else []
+    except json.JSONDecodeError:
+        return []
+
+
+def sac_rate_beside_busy_core(cfg: ExperimentConfig, seconds: float = 5.0) -> float:
+    """Standalone SAC updates/s on one core while a single-threaded fp32 GEMM loop keeps another core busy: what
+    two busy cores cost each other on this host, with no runtime in between. Without a second core, the idle
+    rate."""
+    import multiprocessing
+
+    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+        return sac_update_rate(cfg, seconds)
+    cores = sorted(os.sched_getaffinity(0))
+    context = multiprocessing.get_context("spawn")
+    stop = context.Event()
+    loop = context.Process(target=_gemm_loop, args=(cores[1], cfg.sac.batch_size, cfg.sac.hidden_sizes[0], stop))
+    loop.start()
+    try:
+        return sac_update_rate(cfg, seconds)  # pinned to cores[0] (`one_core`)
+    finally:
+        stop.set()
+        loop.join()
+
+
+def _gemm_loop(core: int, rows: int, width: int, stop: Any) -> None:
+    """Multiply (rows, width) by (width, width) fp32 matrices on `core`, one thread, until `stop` is set."""
+    import torch
+
+    os.sched_setaffinity(0, {core})
+    torch.set_num_threads(1)
+    a, b = torch.randn(rows, width), torch.randn(width, width)
+    while not stop.is_set():
+        for _ in range(50):
+            a = torch.tanh(a @ b)
 
 
 def _serial_rate(cfg: ExperimentConfig, after_iteration: int) -> float:
