@@ -9,7 +9,7 @@ it holds, so a model needs no code for either. Pure numpy.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 
@@ -55,17 +55,24 @@ CrowdFactory = Callable[[Scene, EnvConfig], CrowdModel]
 """A registered crowd entry: builds the model of one scene (a `CrowdModel` class is one)."""
 
 
-def present_rows(scene: Scene, frame: np.ndarray, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sample rows (B, N) of everyone the recording has at each frame and their mask (B, N).
-
-    N is the largest head count among the B frames; `exclude` (B,) removes the replaced pedestrian.
-    """
+def _frame_slots(scene: Scene, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (B, N) in `scene.frame_order` of everyone the recording has at each frame, clamped to its end,
+    and their mask (B, N); N is the largest head count among the B frames."""
     first = scene.frame_offsets[frame]
     counts = scene.frame_offsets[frame + 1] - first
     width = int(counts.max()) if len(counts) else 0
     slot = np.arange(width)
     mask = slot[None, :] < counts[:, None]
-    rows = scene.frame_order[np.minimum(first[:, None] + slot[None, :], len(scene.frame_order) - 1)]
+    return np.minimum(first[:, None] + slot[None, :], len(scene.frame_order) - 1), mask
+
+
+def present_rows(scene: Scene, frame: np.ndarray, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample rows (B, N) of everyone the recording has at each frame and their mask (B, N).
+
+    N is the largest head count among the B frames; `exclude` (B,) removes the replaced pedestrian.
+    """
+    index, mask = _frame_slots(scene, frame)
+    rows = scene.frame_order[index]
     mask &= scene.sample_pedestrian[rows] != exclude[:, None]
     return rows, mask
 
@@ -98,33 +105,84 @@ class ReplayCrowd:
         return np.zeros((len(state.frame), self.scene.num_pedestrians))
 
 
+class _Present(NamedTuple):
+    """Everyone the recording has at B frames but each episode's replaced pedestrian (`present_rows`), with what
+    the social force reads of them: in slots (B, N) for what the agent sees, in flat entries (S,) for the motion.
+
+    A pure function of the scene, the frames and the replaced pedestrians (`SocialForceCrowd._present` keeps the
+    last one: the observation after a step and the next step ask for the same frames).
+    """
+
+    mask: np.ndarray
+    """(B, N) presence mask."""
+    slot_entry: np.ndarray
+    """(B, N) each slot's row in the state's arrays flattened to (B * P, ...) (where nobody is, the clamped row
+    of `present_rows`)."""
+    slot_pos: np.ndarray
+    """(B, N, 2) recorded positions of the slots."""
+    slot_vel: np.ndarray
+    """(B, N, 2) recorded velocities of the slots."""
+    slot: np.ndarray
+    """(S,) the flat (B * N) slot of each present pedestrian, in row-major order."""
+    episode: np.ndarray
+    """(S,) each present pedestrian's episode."""
+    entry: np.ndarray
+    """(S,) each present pedestrian's row in the state's arrays flattened to (B * P, ...)."""
+    recorded_pos: np.ndarray
+    """(S, 2) recorded positions."""
+    recorded_vel: np.ndarray
+    """(S, 2) recorded velocities."""
+
+
+def _points(vectors: np.ndarray) -> np.ndarray:
+    """(...) complex128: a C-contiguous float64 (..., 2) array viewed as one element per 2-vector, the same memory.
+
+    numpy scatters (and gathers) 16-byte elements by a flat index several times faster than rows of two floats.
+    """
+    return vectors.view(np.complex128)[..., 0]
+
+
+def _scaled(vectors: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """(K, 2) `vectors` * `factor`[:, None], column by column (numpy broadcasts over rows of two slowly)."""
+    scaled = np.empty(vectors.shape)
+    np.multiply(vectors[:, 0], factor, out=scaled[:, 0])
+    np.multiply(vectors[:, 1], factor, out=scaled[:, 1])
+    return scaled
+
+
 def _excess(force: np.ndarray, baseline: np.ndarray, floor: float = 0.0) -> np.ndarray:
     """(K, 2) `force` with its strength less `baseline`'s, down to `floor` (below 0 the force turns around)."""
-    strength = np.hypot(force[:, 0], force[:, 1])
-    excess = np.maximum(strength - np.hypot(baseline[:, 0], baseline[:, 1]), floor)
-    return force * (excess / np.maximum(strength, 1e-12))[:, None]
+    # sqrt(x^2 + y^2), several times faster than np.hypot: forces are far from overflow.
+    strength = np.sqrt(force[:, 0] ** 2 + force[:, 1] ** 2)
+    excess = np.maximum(strength - np.sqrt(baseline[:, 0] ** 2 + baseline[:, 1] ** 2), floor)
+    return _scaled(force, excess / np.maximum(strength, 1e-12))
 
 
 def _pairs_with(
-    off_track: np.ndarray, episode: np.ndarray, index: np.ndarray, pos: np.ndarray, cutoff_m: float
+    off_track: np.ndarray, present: _Present, pos: np.ndarray, cutoff_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(subject, source) flat entries of the ordered pairs of present pedestrians of one episode whose subject is
-    off its track and closer to the source than `cutoff_m`.
+    off its track and closer to the source than `cutoff_m`, by subject then by the source's slot.
 
     Args:
         off_track: (M,) flat entries of the pedestrians off their tracks.
-        episode: (S,) each flat entry's episode.
-        index: (B, N) the flat entry of each slot, -1 where nobody is present.
         pos: (S, 2) positions of the flat entries.
     """
-    candidate = index[episode[off_track]]  # (M, N): everyone in the subject's episode
-    present = candidate >= 0
-    candidate = np.where(present, candidate, 0)
-    x, y = pos[:, 0], pos[:, 1]
-    near = (x[candidate] - x[off_track][:, None]) ** 2 + (y[candidate] - y[off_track][:, None]) ** 2 <= cutoff_m**2
-    near &= present & (candidate != off_track[:, None])
+    num, width = present.mask.shape
+    points = _points(pos)
+    # The positions in slots (B, N): each subject is compared with its episode's row.
+    slot_points = np.zeros(num * width, np.complex128)
+    slot_points[present.slot] = points
+    episode = present.episode[off_track]
+    difference = slot_points.reshape(num, width).take(episode, axis=0) - points.take(off_track)[:, None]
+    dx, dy = difference.real, difference.imag
+    near = dx**2 + dy**2 <= cutoff_m**2
+    near &= present.mask.take(episode, axis=0)
+    near[np.arange(len(off_track)), present.slot[off_track] - episode * width] = False  # not with itself
     pair, column = np.nonzero(near)
-    return off_track[pair], candidate[pair, column]
+    index = np.full(num * width, -1)
+    index[present.slot] = np.arange(len(present.slot))  # slot -> flat entry
+    return off_track[pair], index[episode[pair] * width + column]
 
 
 class SocialForceCrowd:
@@ -145,6 +203,12 @@ class SocialForceCrowd:
         self.scene = scene
         self.cfg = env_cfg.social_force
         self.dt = scene.dt
+        # The samples in frame order: one frame's are contiguous, so reading them touches few cache lines.
+        self._frame_pos = scene.positions[scene.frame_order]
+        self._frame_vel = scene.velocities[scene.frame_order]
+        self._frame_pedestrian = scene.sample_pedestrian[scene.frame_order]
+        self._last_present: tuple[np.ndarray, np.ndarray, _Present] | None = None
+        """(frame, replaced pedestrian, who is present) of the last `_present`."""
 
     def reset(self, pedestrian: np.ndarray, frame: np.ndarray) -> CrowdArrays:
         num, width = len(pedestrian), self.scene.num_pedestrians
@@ -155,46 +219,70 @@ class SocialForceCrowd:
         }
 
     def pedestrians(self, state: CrowdState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        rows, mask = present_rows(self.scene, state.frame, state.pedestrian)
-        episode, who = np.arange(len(rows))[:, None], self.scene.sample_pedestrian[rows]
-        pos = self.scene.positions[rows] + state.crowd["offset"][episode, who]
-        vel = self.scene.velocities[rows] + state.crowd["velocity_offset"][episode, who]
-        return pos, vel, mask
+        present = self._present(state.frame, state.pedestrian)
+        pos = present.slot_pos + state.crowd["offset"].reshape(-1, 2).take(present.slot_entry, axis=0)
+        vel = present.slot_vel + state.crowd["velocity_offset"].reshape(-1, 2).take(present.slot_entry, axis=0)
+        return pos, vel, present.mask
 
     def max_displacement(self, state: CrowdState) -> np.ndarray:
         return state.crowd["displacement_max"]
 
+    def _present(self, frame: np.ndarray, exclude: np.ndarray) -> _Present:
+        """Who is present at `frame` (B,) but `exclude` (B,), kept for the next call (its arrays read-only)."""
+        last = self._last_present
+        if last is not None and np.array_equal(last[0], frame) and np.array_equal(last[1], exclude):
+            return last[2]
+        index, mask = _frame_slots(self.scene, frame)  # as `present_rows`, in frame order
+        who = self._frame_pedestrian.take(index)
+        mask &= who != exclude[:, None]
+        num, width = mask.shape
+        slot_entry = np.arange(num)[:, None] * self.scene.num_pedestrians + who
+        slot_pos, slot_vel = self._frame_pos.take(index, axis=0), self._frame_vel.take(index, axis=0)
+        slot = np.flatnonzero(mask)
+        present = _Present(
+            mask=mask,
+            slot_entry=slot_entry,
+            slot_pos=slot_pos,
+            slot_vel=slot_vel,
+            slot=slot,
+            episode=slot // max(width, 1),
+            entry=slot_entry.reshape(-1)[slot],
+            recorded_pos=slot_pos.reshape(-1, 2).take(slot, axis=0),
+            recorded_vel=slot_vel.reshape(-1, 2).take(slot, axis=0),
+        )
+        for array in present:
+            array.flags.writeable = False
+        self._last_present = (frame.copy(), exclude.copy(), present)
+        return present
+
     def step(self, state: CrowdState) -> CrowdArrays:
-        scene = self.scene
-        rows, mask = present_rows(scene, state.frame, state.pedestrian)
-        at, slot = np.nonzero(mask)  # the present pedestrians, flat: episode and slot
-        row = rows[at, slot]
-        who = scene.sample_pedestrian[row]
-        offset = state.crowd["offset"][at, who]
-        velocity_offset = state.crowd["velocity_offset"][at, who]
-        recorded_pos, recorded_vel = scene.positions[row], scene.velocities[row]
+        """The state one frame on: the present pedestrians' rows are copied, moved and written back into copies
+        of `state.crowd`'s arrays."""
+        cfg = self.cfg
+        present = self._present(state.frame, state.pedestrian)
+        offset = state.crowd["offset"].reshape(-1, 2).take(present.entry, axis=0)
+        velocity_offset = state.crowd["velocity_offset"].reshape(-1, 2).take(present.entry, axis=0)
+        recorded_pos, recorded_vel = present.recorded_pos, present.recorded_vel
         pos = recorded_pos + offset
 
-        acceleration = (-offset / self.cfg.lookahead_s - velocity_offset) / self.cfg.relaxation_time_s
-        near, push = self._agent_push(state, at, pos, recorded_pos, recorded_vel)
-        acceleration[near] += push
+        acceleration = (-offset / cfg.lookahead_s - velocity_offset) / cfg.relaxation_time_s
+        near, push = self._agent_push(state, present.episode, pos, recorded_pos, recorded_vel)
+        _points(acceleration)[near] += _points(push)
         off_track = offset[:, 0] ** 2 + offset[:, 1] ** 2 > _OFF_TRACK_M**2
-        if self.cfg.pedestrian_strength_m2_s2 > 0 and off_track.any():
-            index = np.full(mask.shape, -1)
-            index[at, slot] = np.arange(len(at))  # slot -> flat entry
-            subject, change = self._mutual_change(
-                off_track, at, index, pos, recorded_pos, recorded_vel + velocity_offset, recorded_vel
-            )
+        if cfg.pedestrian_strength_m2_s2 > 0 and off_track.any():
+            subject, change = self._mutual_change(off_track, present, pos, recorded_vel + velocity_offset)
             for axis in range(2):
-                acceleration[:, axis] += np.bincount(subject, change[:, axis], len(at))
+                acceleration[:, axis] += np.bincount(subject, change[:, axis], len(offset))
 
         velocity_offset = velocity_offset + self.dt * acceleration
         offset = offset + self.dt * velocity_offset
         crowd = {name: array.copy() for name, array in state.crowd.items()}
-        crowd["offset"][at, who] = offset
-        crowd["velocity_offset"][at, who] = velocity_offset
-        displacement = crowd["displacement_max"]
-        displacement[at, who] = np.maximum(displacement[at, who], np.hypot(offset[:, 0], offset[:, 1]))
+        _points(crowd["offset"]).reshape(-1)[present.entry] = _points(offset)
+        _points(crowd["velocity_offset"]).reshape(-1)[present.entry] = _points(velocity_offset)
+        displacement = crowd["displacement_max"].reshape(-1)
+        displacement[present.entry] = np.maximum(
+            displacement.take(present.entry), np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2)
+        )
         return crowd
 
     def _repulsion(
@@ -205,16 +293,24 @@ class SocialForceCrowd:
         force = elliptical_repulsion(
             subject - source, source_vel * cfg.step_time_s, strength, cfg.range_m, cfg.cutoff_m
         )
-        return force * anisotropy(walking, force, cfg.behind_weight)[:, None]
+        return _scaled(force, anisotropy(walking, force, cfg.behind_weight))
 
     def _agent_push(
-        self, state: CrowdState, at: np.ndarray, pos: np.ndarray, recorded_pos: np.ndarray, recorded_vel: np.ndarray
+        self,
+        state: CrowdState,
+        episode: np.ndarray,
+        pos: np.ndarray,
+        recorded_pos: np.ndarray,
+        recorded_vel: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(near, force): the flat entries within the agent's cutoff and the agent's push on each.
 
         The agent pushes a pedestrian only by as much as its push exceeds the replaced pedestrian's recorded one
         (while its track lasts): each tolerates the pressure it took in the recording, so an agent that walks
         the replaced pedestrian's path moves nobody, and one that keeps away leaves the recorded crowd as it was.
+
+        Args:
+            episode: (S,) each flat entry's episode.
         """
         scene, strength = self.scene, self.cfg.agent_strength_m2_s2
         # Per episode: the agent, and the replaced pedestrian where its recorded track has it.
@@ -223,42 +319,54 @@ class SocialForceCrowd:
         walking_then = track < scene.track_offsets[state.pedestrian + 1]
         track = np.minimum(track, scene.track_offsets[state.pedestrian + 1] - 1)
         # Beyond the cutoff the agent's push is zero, and so is its excess over anything.
-        agent = state.pos[at]
+        agent = state.pos.take(episode, axis=0)
         near = np.flatnonzero((pos[:, 0] - agent[:, 0]) ** 2 + (pos[:, 1] - agent[:, 1]) ** 2 <= self.cfg.cutoff_m**2)
-        episode = at[near]
-        push = self._repulsion(pos[near], agent[near], agent_vel[episode], recorded_vel[near], strength)
-        recorded_push = self._repulsion(
-            recorded_pos[near],
-            scene.positions[track[episode]],
-            scene.velocities[track[episode]],
-            recorded_vel[near],
-            strength,
+        episode = episode[near]
+        replaced = track[episode]
+        # The push now and the replaced pedestrian's recorded one, in one batch.
+        push, recorded_push = np.split(
+            self._repulsion(
+                np.concatenate([pos.take(near, axis=0), recorded_pos.take(near, axis=0)]),
+                np.concatenate([agent.take(near, axis=0), scene.positions.take(replaced, axis=0)]),
+                np.concatenate([agent_vel.take(episode, axis=0), scene.velocities.take(replaced, axis=0)]),
+                np.tile(recorded_vel.take(near, axis=0), (2, 1)),
+                strength,
+            ),
+            2,
         )
-        return near, _excess(push, recorded_push * walking_then[episode, None])
+        return near, _excess(push, _scaled(recorded_push, walking_then[episode]))
 
     def _mutual_change(
-        self,
-        off_track: np.ndarray,
-        at: np.ndarray,
-        index: np.ndarray,
-        pos: np.ndarray,
-        recorded_pos: np.ndarray,
-        vel: np.ndarray,
-        recorded_vel: np.ndarray,
+        self, off_track: np.ndarray, present: _Present, pos: np.ndarray, vel: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(subject, change): the change of the mutual repulsions from the recorded ones, on each subject entry,
-        in the pairs within the cutoff where someone is off its track."""
-        strength = self.cfg.pedestrian_strength_m2_s2
-        subject, source = _pairs_with(np.flatnonzero(off_track), at, index, pos, self.cfg.cutoff_m)
-        off_track_source = off_track[source]
+        in the pairs within the cutoff where someone is off its track.
+
+        Args:
+            off_track: (S,) bool, the flat entries off their tracks.
+            pos: (S, 2) and vel: (S, 2) positions and velocities of the flat entries.
+        """
+        count = len(pos)
+        subject, source = _pairs_with(np.flatnonzero(off_track), present, pos, self.cfg.cutoff_m)
+        on_track_source = ~off_track[source]
         # Each pair once per direction: the force on the subject, and on an on-track source from it.
         subject, source = (
-            np.concatenate([subject, source[~off_track_source]]),
-            np.concatenate([source, subject[~off_track_source]]),
+            np.concatenate([subject, source[on_track_source]]),
+            np.concatenate([source, subject[on_track_source]]),
         )
-        now = self._repulsion(pos[subject], pos[source], vel[source], recorded_vel[subject], strength)
-        then = self._repulsion(
-            recorded_pos[subject], recorded_pos[source], recorded_vel[source], recorded_vel[subject], strength
+        # The forces now (entries below `count`) and in the recording (entries from `count` on), in one batch.
+        points = np.concatenate([pos, present.recorded_pos])
+        velocities = np.concatenate([vel, present.recorded_vel])
+        subject_both, source_both = np.concatenate([subject, subject + count]), np.concatenate([source, source + count])
+        now, then = np.split(
+            self._repulsion(
+                points.take(subject_both, axis=0),
+                points.take(source_both, axis=0),
+                velocities.take(source_both, axis=0),
+                np.tile(present.recorded_vel.take(subject, axis=0), (2, 1)),
+                self.cfg.pedestrian_strength_m2_s2,
+            ),
+            2,
         )
         # Only the change in strength acts, along its present direction: the pair is pushed back toward its
         # recorded spacing. (The change of direction of a close pair's force would turn a pair that drifted a

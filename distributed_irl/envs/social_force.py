@@ -11,7 +11,9 @@ _TINY = 1e-9
 
 
 def _norm(vectors: np.ndarray) -> np.ndarray:
-    return np.hypot(vectors[..., 0], vectors[..., 1])
+    # sqrt(x^2 + y^2), several times faster than np.hypot: metres and metres per second are far from overflow.
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.sqrt(x * x + y * y)
 
 
 def elliptical_repulsion(
@@ -27,16 +29,23 @@ def elliptical_repulsion(
         offset: (..., 2) subject minus source position, metres.
         source_step: (..., 2) the source's velocity times the potential's step time, metres.
     """
-    distance = _norm(offset)
-    ahead = offset - source_step
-    ahead_distance = _norm(ahead)
+    # Component by component: numpy broadcasts over rows of two slowly. Norms as in `_norm`.
+    x, y = offset[..., 0], offset[..., 1]
+    step_x, step_y = source_step[..., 0], source_step[..., 1]
+    distance = np.sqrt(x * x + y * y)
+    ahead_x, ahead_y = x - step_x, y - step_y
+    ahead_distance = np.sqrt(ahead_x * ahead_x + ahead_y * ahead_y)
     total = distance + ahead_distance
-    b = 0.5 * np.sqrt(np.maximum(total**2 - (source_step[..., 0] ** 2 + source_step[..., 1] ** 2), _TINY))
+    b = 0.5 * np.sqrt(np.maximum(total**2 - (step_x**2 + step_y**2), _TINY))
     # grad b = total (r / |r| + (r - s) / |r - s|) / (4 b), the force along it.
     magnitude = (strength / range_m) * np.exp(-b / range_m) * total / (4.0 * b)
     magnitude = np.where(distance <= cutoff_m, magnitude, 0.0)
-    direction = offset / np.maximum(distance, _TINY)[..., None] + ahead / np.maximum(ahead_distance, _TINY)[..., None]
-    return magnitude[..., None] * direction
+    distance = np.maximum(distance, _TINY)
+    ahead_distance = np.maximum(ahead_distance, _TINY)
+    force = np.empty(offset.shape)
+    force[..., 0] = magnitude * (x / distance + ahead_x / ahead_distance)
+    force[..., 1] = magnitude * (y / distance + ahead_y / ahead_distance)
+    return force
 
 
 def anisotropy(walking: np.ndarray, force: np.ndarray, least: float) -> np.ndarray:
