@@ -79,6 +79,9 @@ TINY_MODEL = (
     "train.num_envs=1",
     "train.sac_every=1",
     "train.reward_every=3",
+    # Tiny nets make the env and the reward learner the bottleneck, not the SAC update: a core kept for the
+    # SAC learner would squeeze the rest of a local run (and its restarts) onto the other one.
+    "runtime.pin_sac_learner=false",
 )
 
 

@@ -138,6 +138,7 @@ def test_a_local_run_pins_the_sac_learner_and_keeps_the_others_off_its_core(tiny
     overrides = tiny_cfg.overrides(
         "train.name=pinned", "train.iterations=200", "train.log_every=50", "train.checkpoint_every=200",
         "runtime.worker_cpus=0.25", "runtime.reward_cpus=0.25", f"runtime.num_cpus={len(cores)}",
+        "runtime.pin_sac_learner=true",
     )  # fmt: skip
     subprocess.run(
         [sys.executable, "-m", "distributed_irl.cli", "train", "--mode", "local", *overrides],
