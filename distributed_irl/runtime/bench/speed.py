@@ -9,6 +9,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -356,9 +357,8 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     temporary folder.
     """
     import tempfile
-    from pathlib import Path
 
-    from distributed_irl.runs import read_metrics
+    from distributed_irl.runs import read_metrics, run_dir_path
     from distributed_irl.runtime.bench.cpu import CpuMeter
     from distributed_irl.runtime.driver import train_ray
     from distributed_irl.runtime.serial import train_serial
@@ -369,9 +369,11 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     with tempfile.TemporaryDirectory() as root:
         local_cfg = _bench_train(cfg, root, "local", iterations, warmup_steps)
 
+        metrics = run_dir_path(local_cfg) / "metrics.jsonl"
+
         def steady() -> bool:  # past the warm-up and not yet at the final line
-            lines = [m for path in Path(root).glob("local*/metrics.jsonl") for m in _last_line(path)]
-            return bool(lines) and after < lines[-1]["iteration"] < iterations
+            line = _last_line(metrics)
+            return line is not None and after < line["iteration"] < iterations
 
         with CpuMeter(steady) as meter:
             local_dir, _ = train_ray(local_cfg, mode="local", progress=False)
@@ -394,10 +396,10 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
         "ratio_local_to_standalone_sac": round(local / standalone, 3),
         "ratio_judged_against": "sac_rate_beside_busy_core" if reference is busy else "standalone_sac_updates_per_s",
         "ratio_local_to_reference": round(local / reference, 3),
-        "local_sac_time": {
-            name: round(float(np.mean([m[f"sac_{name}_share"] for m in lines])), 4)
+        "local_sac_time": {  # over the metrics lines whose window holds a SAC call
+            name: round(float(np.mean(values)), 4)
             for name in shares
-            if all(f"sac_{name}_share" in m for m in lines) and lines
+            if (values := [m[f"sac_{name}_share"] for m in lines if f"sac_{name}_share" in m])
         },
         "local_cpu_cores": meter.cores(),
         "num_rollout_workers": cfg.runtime.num_rollout_workers,
@@ -405,19 +407,19 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     }
 
 
-def _last_line(path: Any) -> list[dict[str, Any]]:
-    """The last complete metrics line of a file being written, as a list of none or one."""
+def _last_line(path: Path) -> dict[str, Any] | None:
+    """The last complete metrics line of a file being written, or None (no file, no complete line yet)."""
     import json
 
     try:
         text = path.read_text()
     except OSError:
-        return []
+        return None
     complete = text[: text.rfind("\n")].rsplit("\n", 1)[-1]
     try:
-        return [json.loads(complete)] if complete else []
+        return json.loads(complete) if complete else None
     except json.JSONDecodeError:
-        return []
+        return None
 
 
 def sac_rate_beside_busy_core(cfg: ExperimentConfig, seconds: float = 5.0) -> float:
@@ -509,7 +511,6 @@ def bench_deploy(cfg: ExperimentConfig, num_people: int = 50, seconds: float = 3
 
 def _bench_deploy(cfg: ExperimentConfig, num_people: int, seconds: float) -> dict[str, Any]:
     import tempfile
-    from pathlib import Path
 
     import torch
 
