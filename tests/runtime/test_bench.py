@@ -68,12 +68,12 @@ def test_cpu_by_role_counts_this_process_and_its_children_by_title() -> None:
 @linux
 def test_cpu_meter_reads_cores_only_inside_the_window() -> None:
     window = {"open": False}
-    child = multiprocessing.get_context("spawn").Process(target=_burn, args=(1.6,))
+    child = multiprocessing.get_context("spawn").Process(target=_burn, args=(3.0,))
     with CpuMeter(lambda: window["open"], every_s=0.1) as meter:
         time.sleep(0.3)
         assert meter.first is None  # not started: nothing sampled
         child.start()
-        time.sleep(0.3)
+        time.sleep(1.5)  # past the child's start-up (its imports' threads), into its busy loop
         window["open"] = True
         time.sleep(0.8)
         window["open"] = False

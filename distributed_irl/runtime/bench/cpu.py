@@ -94,7 +94,9 @@ class CpuMeter:
         while not self._stop.wait(self.every_s):
             if not self.started():
                 continue
-            sample = (time.perf_counter(), cpu_by_role())
+            began = time.perf_counter()
+            used = cpu_by_role()
+            sample = ((began + time.perf_counter()) / 2, used)  # the scan of /proc takes a while: its midpoint
             if self.first is None:
                 self.first = sample
             self.last = sample
