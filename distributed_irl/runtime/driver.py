@@ -23,6 +23,7 @@ from __future__ import annotations
 import enum
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -179,7 +180,7 @@ class RayTrainer:
         with (self.run_dir / "events.jsonl").open("a") as handle:
             handle.write(json.dumps(record) + "\n")
         if not quiet:
-            tqdm.write(f"[distributed-irl] {kind}: {details}")
+            tqdm.write(f"[distributed-irl] {kind}: {details}", file=sys.stderr)
 
     def weight_lag(self) -> float | None:
         """How many SAC updates behind the latest policy the workers' last chunks were, on average."""
@@ -187,8 +188,8 @@ class RayTrainer:
         return float(np.mean(lag)) if lag else None
 
     def placement(self) -> dict[str, Any]:
-        """The node of each actor (the first 8 hex digits of its id) and the cores its calls run on: where the
-        workers and learners run."""
+        """The node of each actor (the first 8 hex digits of its id) and the cores its calls run on (and the SAC
+        learner's relabelling thread): where the workers and learners run."""
         actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
         handles = [w.handle for w in self.workers] + list(actors.values())
         short = [node[:8] for node in ray.get([h.node_id.remote() for h in handles])]
@@ -199,7 +200,11 @@ class RayTrainer:
             "replay": here,  # pinned to the driver's node (its snapshots go to the run directory)
             "workers": short[: len(self.workers)],
             **dict(zip(actors, short[len(self.workers) :])),
-            "cores": {"workers": cores[: len(self.workers)], **dict(zip(actors, cores[len(self.workers) :]))},
+            "cores": {
+                "workers": cores[: len(self.workers)],
+                **dict(zip(actors, cores[len(self.workers) :])),
+                "sac_relabel": ray.get(self.sac.relabel_cores.remote()),
+            },
         }
 
     # ------------------------------------------------------------------ checkpoints

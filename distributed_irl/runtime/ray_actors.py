@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import ray
@@ -76,7 +77,8 @@ class _SACLearner(_Located):
     """The SAC learner actor: pulls batches from the replay with requests kept in flight.
 
     With `cores`, the thread that runs its calls is pinned to them (Ray's own threads in the process keep
-    their cores): with every other process of the run kept off them, nothing preempts the update.
+    their cores): with every other process of the run kept off them, nothing preempts the update. A second
+    thread, on the process's other cores, relabels the next batch while the update runs on this one.
     """
 
     def __init__(
@@ -86,8 +88,12 @@ class _SACLearner(_Located):
         plugins: dict[str, dict[str, Any]],
         cores: frozenset[int] | None = None,
     ) -> None:
+        others = os.sched_getaffinity(0) if cores is not None else None  # before this thread is pinned
         if cores is not None:
             os.sched_setaffinity(0, cores)  # pid 0: this thread only, on Linux
+        # Relabelling (a no_grad forward pass of the reward net) overlaps the update; `torch.no_grad` is
+        # per thread, and `relabel` sets it itself.
+        self.relabeller = ThreadPoolExecutor(1, "relabel", initializer=_pin_thread, initargs=(others,))
         install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
         build = Builder(cfg)
@@ -117,8 +123,10 @@ class _SACLearner(_Located):
         relabelling = updating = updating_cpu = 0.0
         if self.request is None:
             self._ask()
+        relabelled_next: Future[Any] | None = None
+        """The next update's batch, being relabelled with this call's reward weights."""
         while len(metrics) < num_updates:
-            if not self.ready:
+            if not self.ready and relabelled_next is None:
                 asked = time.perf_counter()
                 granted = ray.get(self.request)
                 self._ask()  # the next request travels while these batches train
@@ -132,9 +140,15 @@ class _SACLearner(_Located):
                     continue
                 backoff = _MIN_BACKOFF_S
                 self.ready.extend(granted)
-            began, began_cpu = time.perf_counter(), time.thread_time()
-            batch = self.learner.relabel(self.ready.popleft())
-            relabelled = time.perf_counter()
+            began = time.perf_counter()
+            if relabelled_next is None:
+                relabelled_next = self.relabeller.submit(self.learner.relabel, self.ready.popleft())
+            batch = relabelled_next.result()
+            # Only for an update of this call: the reward weights may change with the next one.
+            relabelled_next = None
+            if self.ready and len(metrics) + 1 < num_updates:
+                relabelled_next = self.relabeller.submit(self.learner.relabel, self.ready.popleft())
+            relabelled, began_cpu = time.perf_counter(), time.thread_time()
             metrics.append(self.learner.sac.update(batch))
             updating += time.perf_counter() - relabelled
             updating_cpu += time.thread_time() - began_cpu
@@ -148,8 +162,8 @@ class _SACLearner(_Located):
             "sac_relabel_share": relabelling / total,
             "sac_update_share": updating / total,
             "sac_publish_share": (time.perf_counter() - published) / total,
-            # CPU time over wall time of relabel + update: below 1, the learner's core ran something else.
-            "sac_cpu_share": updating_cpu / max(updating + relabelling, 1e-9),
+            # The update's CPU time over its wall time: below 1, the learner's core ran something else.
+            "sac_cpu_share": updating_cpu / max(updating, 1e-9),
         }
         for m in metrics:
             m.update(shares)
@@ -157,6 +171,10 @@ class _SACLearner(_Located):
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
+
+    def relabel_cores(self) -> list[int] | None:
+        """The cores of the thread that relabels (None where the OS does not say)."""
+        return self.relabeller.submit(self.cores).result()
 
     def settle(self) -> None:
         """Drop the prefetched batches and refund the samples they took (before a checkpoint), so a
@@ -171,6 +189,12 @@ class _SACLearner(_Located):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.learner.load_state_dict(state)
+
+
+def _pin_thread(cores: set[int] | None) -> None:
+    """Keep the calling thread on `cores` (None: leave it where it is)."""
+    if cores is not None:
+        os.sched_setaffinity(0, cores)
 
 
 class _RewardLearner(_Located):

@@ -131,7 +131,8 @@ def test_off_cores_keeps_this_thread_and_its_children_off_and_restores(tmp_path:
 @pytest.mark.slow
 def test_a_local_run_pins_the_sac_learner_and_keeps_the_others_off_its_core(tiny_cfg: Any, tmp_path: Path) -> None:
     """A local-mode training from the command line (its own Ray): the SAC learner's calls run on the first core
-    alone, every other actor's on the rest; the metrics say where the SAC learner's time went."""
+    alone, every other actor's and its relabelling thread on the rest; the metrics say where the SAC learner's time
+    went; the events go to stderr."""
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
         pytest.skip("needs two cores")
@@ -140,17 +141,19 @@ def test_a_local_run_pins_the_sac_learner_and_keeps_the_others_off_its_core(tiny
         "runtime.worker_cpus=0.25", "runtime.reward_cpus=0.25", f"runtime.num_cpus={len(cores)}",
         "runtime.pin_sac_learner=true",
     )  # fmt: skip
-    subprocess.run(
+    trained = subprocess.run(
         [sys.executable, "-m", "distributed_irl.cli", "train", "--mode", "local", *overrides],
         check=True,
         capture_output=True,
         text=True,
         timeout=300,
     )
+    assert "actors_placed" in trained.stderr and "[distributed-irl]" not in trained.stdout  # events on stderr
     run = tmp_path / "pinned"
     events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
     placed = next(e for e in events if e["event"] == "actors_placed")["cores"]
     assert placed["sac"] == cores[:1]
+    assert placed["sac_relabel"] == cores[1:]  # relabelling runs beside the update, off its core
     others = [*placed["workers"], placed["reward"]]
     assert all(set(c).isdisjoint(cores[:1]) and set(c) <= set(cores) for c in others), placed
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
