@@ -742,7 +742,9 @@ def _add_bench(commands: _Commands) -> None:
 
 
 def _add_bench_system(bench: _Commands) -> None:
-    bench_system = bench.add_parser("system", help="ReplayIRL iterations/s in local and serial mode vs standalone SAC")
+    bench_system = bench.add_parser(
+        "system", help="iterations/s of train.algo (ReplayIRL) in local and serial mode vs standalone SAC"
+    )
     bench_system.add_argument(
         "--iterations", type=_POSITIVE_INT, default=3000, help="budget of each run (default 3000)"
     )

@@ -332,10 +332,9 @@ def _past_warmup(cfg: ExperimentConfig, warmup_steps: int) -> int:
 
 
 def _bench_train(cfg: ExperimentConfig, root: str, name: str, iterations: int, warmup_steps: int) -> ExperimentConfig:
-    """`cfg` as a ReplayIRL run of `iterations` in `root`, checkpointed only at its end."""
+    """`cfg` (its objective, `train.algo`) as a run of `iterations` in `root`, checkpointed only at its end."""
     train = dataclasses.replace(
         cfg.train,
-        algo="replay_irl",
         iterations=iterations,
         warmup_steps=warmup_steps,
         runs_dir=root,
@@ -346,7 +345,8 @@ def _bench_train(cfg: ExperimentConfig, root: str, name: str, iterations: int, w
 
 
 def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: int = 1000) -> dict[str, Any]:
-    """ReplayIRL in local mode and in serial mode on this machine, against the standalone SAC update rate.
+    """The config's objective (`train.algo`, ReplayIRL by default) in local and in serial mode on this machine,
+    against the standalone SAC update rate.
 
     Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
     averaged over the metrics lines after warm-up. The standalone rate is measured just before and just
@@ -386,6 +386,7 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     interference = 1 - busy / standalone
     reference = busy if interference > 0.05 else standalone
     shares = ("wait", "relabel", "update", "publish", "cpu")
+    update_ms = [1e3 * m["sac_update_share"] / m["sac_updates_per_s"] for m in lines if m.get("sac_update_share")]
     return {
         "local_iterations_per_s": round(local, 2),
         "serial_iterations_per_s": round(serial, 2),
@@ -401,7 +402,11 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
             for name in shares
             if (values := [m[f"sac_{name}_share"] for m in lines if f"sac_{name}_share" in m])
         },
+        # one update's time inside the local run against standalone: what its neighbourhood costs the update
+        "local_sac_update_ms": round(float(np.mean(update_ms)), 2) if update_ms else None,
+        "standalone_sac_update_ms": round(1e3 / standalone, 2),
         "local_cpu_cores": meter.cores(),
+        "algo": cfg.train.algo,
         "num_rollout_workers": cfg.runtime.num_rollout_workers,
         "cpus": os.cpu_count(),
     }
