@@ -164,6 +164,7 @@ class _SACLearner(_Located):
             "sac_publish_share": (time.perf_counter() - published) / total,
             # The update's CPU time over its wall time: below 1, the learner's core ran something else.
             "sac_cpu_share": updating_cpu / max(updating, 1e-9),
+            "sac_update_ms": 1e3 * updating / max(len(metrics), 1),
         }
         for m in metrics:
             m.update(shares)

@@ -163,3 +163,4 @@ def test_a_local_run_pins_the_sac_learner_and_keeps_the_others_off_its_core(tiny
         parts = [m[f"sac_{name}_share"] for name in ("wait", "relabel", "update", "publish")]
         assert all(0.0 <= p <= 1.0 for p in parts) and sum(parts) <= 1.0 + 1e-6
         assert 0.0 < m["sac_cpu_share"] <= 1.05  # CPU time over wall time, two clocks
+        assert m["sac_update_ms"] > 0.0

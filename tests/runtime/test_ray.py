@@ -45,7 +45,7 @@ def test_local_mode_keeps_layout_names_and_ratios(ray_local: object, tiny_cfg: A
     ray_names = set().union(*(m.keys() for m in read_metrics(ray_dir)))
     assert serial_names <= ray_names, serial_names - ray_names
     assert {"env_steps_per_s", "sac_updates_per_s", "reward_updates_per_s", "weight_lag", "sac_wait_share"} <= ray_names
-    assert {"sac_relabel_share", "sac_update_share", "sac_publish_share", "sac_cpu_share"} <= ray_names
+    assert {"sac_relabel_share", "sac_update_share", "sac_publish_share", "sac_cpu_share", "sac_update_ms"} <= ray_names
     # The SAC learner's share of its calls spent waiting for batches: a fraction, and it does wait at times
     # (the rate limit holds it to one update per env step, and a tiny net outruns the env).
     waits = [m["sac_wait_share"] for m in read_metrics(ray_dir) if "sac_wait_share" in m]

@@ -349,7 +349,8 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     against the standalone SAC update rate.
 
     Both runs use `cfg` (paper network sizes by default) with the given budget; their rates are
-    averaged over the metrics lines after warm-up. The standalone rate is measured just before and just
+    averaged over the metrics lines after warm-up, and the local ratio takes the SAC learner's updates/s
+    (`local_sac_updates_per_s`), the bottleneck's own rate. The standalone rate is measured just before and just
     after the local run and averaged, since a shared host's speed drifts over minutes, and once more beside
     a busy core (`sac_rate_beside_busy_core`); where that costs more than 5 %, the local ratio is judged
     against the busy rate (`ratio_judged_against`). Local mode's SAC learner reports where its time went
@@ -379,6 +380,9 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
             local_dir, _ = train_ray(local_cfg, mode="local", progress=False)
         later = sac_update_rate(cfg)  # next to the local run: the host's speed drifts over minutes
         local = _steady_rate(local_dir, after)
+        # The ratio's rate: over a short window the env steps (iterations) run ahead of the SAC learner at its
+        # start, by up to the replay's error buffer, and are caught up at its end, so they understate it.
+        local_sac = _steady_rate(local_dir, after, counter="sac_updates")
         lines = [m for m in read_metrics(local_dir) if m["iteration"] > after]
         serial_dir, _ = train_serial(_bench_train(cfg, root, "serial", iterations, warmup_steps), progress=False)
         serial = _steady_rate(serial_dir, after)
@@ -386,24 +390,31 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     interference = 1 - busy / standalone
     reference = busy if interference > 0.05 else standalone
     shares = ("wait", "relabel", "update", "publish", "cpu")
-    update_ms = [1e3 * m["sac_update_share"] / m["sac_updates_per_s"] for m in lines if m.get("sac_update_share")]
+    timed = [(m, m["sac_updates"] - before["sac_updates"]) for before, m in zip(lines, lines[1:])]
+    timed = [(m, updates) for m, updates in timed if updates and m.get("sac_update_share")]
+    span = lines[-1]["wall_time_s"] - lines[0]["wall_time_s"]
+    # each window's updates x its calls' time per update: the SAC learner's time in its calls, and updating
+    in_calls = sum(updates * m["sac_update_ms"] / 1e3 / m["sac_update_share"] for m, updates in timed)
+    update_ms = 1e3 * sum(updates * m["sac_update_ms"] / 1e3 for m, updates in timed) / sum(u for _, u in timed)
     return {
         "local_iterations_per_s": round(local, 2),
+        "local_sac_updates_per_s": round(local_sac, 2),
         "serial_iterations_per_s": round(serial, 2),
         "standalone_sac_updates_per_s": round(standalone, 2),
         "standalone_sac_before_after": [round(before, 2), round(later, 2)],
         "sac_rate_beside_busy_core": round(busy, 2),
         "busy_core_cost": round(interference, 3),
-        "ratio_local_to_standalone_sac": round(local / standalone, 3),
+        "ratio_local_to_standalone_sac": round(local_sac / standalone, 3),
         "ratio_judged_against": "sac_rate_beside_busy_core" if reference is busy else "standalone_sac_updates_per_s",
-        "ratio_local_to_reference": round(local / reference, 3),
+        "ratio_local_to_reference": round(local_sac / reference, 3),
         "local_sac_time": {  # over the metrics lines whose window holds a SAC call
             name: round(float(np.mean(values)), 4)
             for name in shares
             if (values := [m[f"sac_{name}_share"] for m in lines if f"sac_{name}_share" in m])
         },
+        "local_sac_between_calls": round(1 - in_calls / span, 4),
         # one update's time inside the local run against standalone: what its neighbourhood costs the update
-        "local_sac_update_ms": round(float(np.mean(update_ms)), 2) if update_ms else None,
+        "local_sac_update_ms": round(update_ms, 2),
         "standalone_sac_update_ms": round(1e3 / standalone, 2),
         "local_cpu_cores": meter.cores(),
         "algo": cfg.train.algo,
