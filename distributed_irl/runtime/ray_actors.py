@@ -141,9 +141,7 @@ class _SACLearner(_Located):
                 backoff = _MIN_BACKOFF_S
                 self.ready.extend(granted)
             began = time.perf_counter()
-            if relabelled_next is None:
-                relabelled_next = self.relabeller.submit(self.learner.relabel, self.ready.popleft())
-            batch = relabelled_next.result()
+            batch = self.learner.relabel(self.ready.popleft()) if relabelled_next is None else relabelled_next.result()
             # Only for an update of this call: the reward weights may change with the next one.
             relabelled_next = None
             if self.ready and len(metrics) + 1 < num_updates:

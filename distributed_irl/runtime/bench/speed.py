@@ -390,12 +390,15 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
     interference = 1 - busy / standalone
     reference = busy if interference > 0.05 else standalone
     shares = ("wait", "relabel", "update", "publish", "cpu")
-    timed = [(m, m["sac_updates"] - before["sac_updates"]) for before, m in zip(lines, lines[1:])]
-    timed = [(m, updates) for m, updates in timed if updates and m.get("sac_update_share")]
+    # each window's updates x its calls' time per update (ms): the SAC learner's time updating and in its calls
+    timed = [
+        (m["sac_updates"] - before["sac_updates"], m["sac_update_ms"], m["sac_update_share"])
+        for before, m in zip(lines, lines[1:])
+        if m["sac_updates"] > before["sac_updates"] and m.get("sac_update_share")
+    ]
+    updates = sum(count for count, _, _ in timed)
+    in_calls_s = sum(count * ms / share for count, ms, share in timed) / 1e3
     span = lines[-1]["wall_time_s"] - lines[0]["wall_time_s"]
-    # each window's updates x its calls' time per update: the SAC learner's time in its calls, and updating
-    in_calls = sum(updates * m["sac_update_ms"] / 1e3 / m["sac_update_share"] for m, updates in timed)
-    update_ms = 1e3 * sum(updates * m["sac_update_ms"] / 1e3 for m, updates in timed) / sum(u for _, u in timed)
     return {
         "local_iterations_per_s": round(local, 2),
         "local_sac_updates_per_s": round(local_sac, 2),
@@ -412,9 +415,9 @@ def bench_system(cfg: ExperimentConfig, iterations: int = 3000, warmup_steps: in
             for name in shares
             if (values := [m[f"sac_{name}_share"] for m in lines if f"sac_{name}_share" in m])
         },
-        "local_sac_between_calls": round(1 - in_calls / span, 4),
+        "local_sac_between_calls": round(1 - in_calls_s / span, 4) if timed else None,
         # one update's time inside the local run against standalone: what its neighbourhood costs the update
-        "local_sac_update_ms": round(update_ms, 2),
+        "local_sac_update_ms": round(sum(count * ms for count, ms, _ in timed) / updates, 2) if timed else None,
         "standalone_sac_update_ms": round(1e3 / standalone, 2),
         "local_cpu_cores": meter.cores(),
         "algo": cfg.train.algo,
