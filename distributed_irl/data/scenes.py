@@ -7,6 +7,8 @@ is one slice, for the crowd simulator).
 
 from __future__ import annotations
 
+import functools
+
 import hashlib
 import json
 import os
@@ -80,6 +82,16 @@ class Scene:
     @property
     def dt(self) -> float:
         return 1.0 / self.fps
+
+    @functools.cached_property
+    def step_velocities(self) -> np.ndarray:
+        """(S, 2) float64 m/s, pedestrian-major: each sample's displacement from the track's previous sample over one
+        frame (backward differences), 0 at a track's first sample. How each one moved over the step that brought it
+        to the frame, where `velocities` (central differences) is what the features read."""
+        step = np.zeros_like(self.positions)
+        step[1:] = (self.positions[1:] - self.positions[:-1]) * self.fps
+        step[self.track_offsets[:-1]] = 0.0  # a track's first sample came from nowhere
+        return step
 
     def track(self, pedestrian: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames (T,), positions (T, 2), velocities (T, 2)) of one pedestrian."""

@@ -45,6 +45,12 @@ class CrowdModel(Protocol):
         at the state's frame (never the replaced one; N is the model's choice)."""
         ...
 
+    def step_velocities(self, state: CrowdState) -> np.ndarray:
+        """(B, N, 2) m/s in the slots of `pedestrians`: each one's displacement over the step that brought it to
+        the state's frame, over the step's time (0 for one that was not there before): who closed in on whom
+        at a contact (`simulator.agent_caused_contact`)."""
+        ...
+
     def max_displacement(self, state: CrowdState) -> np.ndarray:
         """(B, P) metres: the farthest each of the scene's P pedestrians has been from its recorded position so
         far in the episode (what evaluation reports as the crowd's displacement)."""
@@ -100,6 +106,10 @@ class ReplayCrowd:
 
     def pedestrians(self, state: CrowdState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return recorded_crowd(self.scene, state.frame, state.pedestrian)
+
+    def step_velocities(self, state: CrowdState) -> np.ndarray:
+        rows, _ = present_rows(self.scene, state.frame, state.pedestrian)
+        return self.scene.step_velocities[rows]
 
     def max_displacement(self, state: CrowdState) -> np.ndarray:
         return np.zeros((len(state.frame), self.scene.num_pedestrians))
@@ -207,6 +217,7 @@ class SocialForceCrowd:
         self._frame_pos = scene.positions[scene.frame_order]
         self._frame_vel = scene.velocities[scene.frame_order]
         self._frame_pedestrian = scene.sample_pedestrian[scene.frame_order]
+        self._frame_step_vel = scene.step_velocities[scene.frame_order]
         self._last_present: tuple[np.ndarray, np.ndarray, _Present] | None = None
         """(frame, replaced pedestrian, who is present) of the last `_present`."""
 
@@ -223,6 +234,13 @@ class SocialForceCrowd:
         pos = present.slot_pos + state.crowd["offset"].reshape(-1, 2).take(present.slot_entry, axis=0)
         vel = present.slot_vel + state.crowd["velocity_offset"].reshape(-1, 2).take(present.slot_entry, axis=0)
         return pos, vel, present.mask
+
+    def step_velocities(self, state: CrowdState) -> np.ndarray:
+        # Semi-implicit Euler moves the offset by dt * the new velocity offset: the recorded step plus that.
+        present = self._present(state.frame, state.pedestrian)
+        index, _ = _frame_slots(self.scene, state.frame)
+        offset_vel = state.crowd["velocity_offset"].reshape(-1, 2).take(present.slot_entry, axis=0)
+        return self._frame_step_vel.take(index, axis=0) + offset_vel
 
     def max_displacement(self, state: CrowdState) -> np.ndarray:
         return state.crowd["displacement_max"]

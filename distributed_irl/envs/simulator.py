@@ -116,10 +116,11 @@ def agent_caused_contact(
     """(B,) bool: the agent caused its contact with the crowd, judged at one step.
 
     For each pedestrian in contact (closer than `diameter_m`), with u the unit vector from the agent to it, the
-    agent closes in at agent_velocity . u and the pedestrian at -ped_velocity . u. The agent caused the step if
-    its closing speed is at least the pedestrian's for at least one of them: ties, both still included, go to
-    the agent, so that what a policy causes is not understated. A pedestrian exactly on the agent has no
-    direction; both closing speeds are then 0 (a tie). No contact: False.
+    agent closes in at agent_velocity . u and the pedestrian at -ped_velocity . u, each velocity its own
+    displacement over the step that brought the contact. The agent caused the step if, for at least one of them,
+    it closed in (speed > 0) at least as fast as the pedestrian: a party that did not close in never caused a
+    contact, and ties between two that did go to the agent, so that what a policy causes is not understated. A
+    pedestrian exactly on the agent has no direction, so neither closes in. No contact: False.
 
     Args:
         offset: (B, N, 2) metres from the agent to each pedestrian.
@@ -136,7 +137,7 @@ def agent_caused_contact(
     )
     agent_closing = np.einsum("bk,bnk->bn", agent_velocity, unit)
     ped_closing = -np.einsum("bnk,bnk->bn", ped_velocity, unit)
-    return np.any(contact & (agent_closing >= ped_closing), axis=1)
+    return np.any(contact & (agent_closing > 0) & (agent_closing >= ped_closing), axis=1)
 
 
 def step_state(
@@ -307,7 +308,7 @@ class CrowdCore:
             truncated=truncated,
             collision=collision,
             collided=collided,
-            collision_by_agent=self._collision_by_agent(state, collision, offset, distances, ped_vel),
+            collision_by_agent=self._collision_by_agent(state, collision, offset, distances),
             nearest_distance=nearest,
             num_intimate=intimate,
             num_personal=(distances <= PERSONAL_DISTANCE_M).sum(axis=1) - intimate,
@@ -317,16 +318,18 @@ class CrowdCore:
         )
 
     def _collision_by_agent(
-        self, state: CrowdState, collision: np.ndarray, offset: np.ndarray, distances: np.ndarray, ped_vel: np.ndarray
+        self, state: CrowdState, collision: np.ndarray, offset: np.ndarray, distances: np.ndarray
     ) -> np.ndarray:
-        """(B,) `agent_caused_contact` of the episodes in collision, with the agent's velocity over the step that
-        led here (0 at reset, where prev_pos == pos); judged only where there is a collision."""
+        """(B,) `agent_caused_contact` of the episodes in collision, with everyone's displacement over the step that
+        led here (`CrowdModel.step_velocities`); judged only where there is a collision. At reset the agent has not
+        moved (prev_pos == pos), so a contact the episode starts in is never the agent's."""
         by_agent = np.zeros_like(collision)
         hit = np.flatnonzero(collision)
         if len(hit):
             agent_velocity = (state.pos[hit] - state.prev_pos[hit]) / self.dt
+            ped_velocity = self.crowd.step_velocities(state)[hit]
             by_agent[hit] = agent_caused_contact(
-                offset[hit], distances[hit], agent_velocity, ped_vel[hit], self.env_cfg.pedestrian_diameter_m
+                offset[hit], distances[hit], agent_velocity, ped_velocity, self.env_cfg.pedestrian_diameter_m
             )
         return by_agent
 

@@ -489,7 +489,7 @@ def _reactive_crowd_lines(summary: dict[str, Any], reactive: dict[str, Any]) -> 
         "The same policies among the recorded crowd (replay, the paper's protocol) and among a crowd that "
         "follows its recorded tracks and steps aside for the agent (`evaluate --crowd social_force`). "
         "Collision steps are split by who caused them (a contact goes in whole to whoever closed in faster at "
-        "its first step, ties to the agent). "
+        "its first step, ties to the agent; a party that did not close in caused nothing). "
         "Crowd displacement: how far the agent pushed the other pedestrians off their recorded paths "
         "(per episode, the mean over the pedestrians present of each one's largest displacement, and the "
         "largest), and how many it pushed more than 0.1 m.",

@@ -61,6 +61,9 @@ class StandingCrowd:
     def pedestrians(self, state: CrowdState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return state.crowd["pos"], np.zeros_like(state.crowd["pos"]), state.crowd["present"]
 
+    def step_velocities(self, state: CrowdState) -> np.ndarray:
+        return np.zeros_like(state.crowd["pos"])  # nobody moves
+
     def max_displacement(self, state: CrowdState) -> np.ndarray:
         return state.crowd["displacement_max"]
 

@@ -316,7 +316,7 @@ def test_in_a_head_on_approach_the_faster_one_caused_it(
     assert (m["collisions_by_agent"][0], m["collisions_by_pedestrian"][0]) == (by_agent, contacts - by_agent)
 
 
-def test_agent_caused_contact_compares_the_closing_speeds_and_gives_ties_to_the_agent() -> None:
+def test_agent_caused_contact_compares_the_closing_speeds_and_gives_ties_to_an_agent_that_closed_in() -> None:
     # Episode rows: a pedestrian 0.1 m ahead (+x) of the agent, with these velocities (agent, pedestrian).
     cases = {
         "still agent, walked into": ((0.0, 0.0), (-1.0, 0.0), False),
@@ -324,7 +324,9 @@ def test_agent_caused_contact_compares_the_closing_speeds_and_gives_ties_to_the_
         "head on, the agent faster": ((1.0, 0.0), (-0.5, 0.0), True),
         "head on, the pedestrian faster": ((0.5, 0.0), (-1.0, 0.0), False),
         "head on, equal speeds": ((1.0, 0.0), (-1.0, 0.0), True),
-        "both still": ((0.0, 0.0), (0.0, 0.0), True),
+        "both still: nobody closed in": ((0.0, 0.0), (0.0, 0.0), False),
+        "both moving away: nobody closed in": ((-1.0, 0.0), (1.0, 0.0), False),
+        "the agent backs off slower than the pedestrian leaves": ((-0.5, 0.0), (1.0, 0.0), False),
         "sideways motion does not close in": ((0.0, 3.0), (-0.1, 0.0), False),
     }
     agent = np.array([a for a, _, _ in cases.values()])
@@ -341,8 +343,8 @@ def test_agent_caused_contact_compares_the_closing_speeds_and_gives_ties_to_the_
     agent, ped = np.array([[1.0, 0.0]]), np.array([[[0.0, 0.0], [2.0, 0.0]]])
     assert agent_caused_contact(offset, distances, agent, ped, 0.2)[0]
     assert not agent_caused_contact(offset, np.array([[np.inf, 0.1]]), agent, ped, 0.2)[0]
-    # A pedestrian exactly on the agent has no direction: both closing speeds are 0, a tie.
-    assert agent_caused_contact(np.zeros((1, 1, 2)), np.zeros((1, 1)), np.zeros((1, 2)), np.ones((1, 1, 2)), 0.2)[0]
+    # A pedestrian exactly on the agent has no direction: neither closes in, so the agent caused nothing.
+    assert not agent_caused_contact(np.zeros((1, 1, 2)), np.zeros((1, 1)), np.ones((1, 2)), np.ones((1, 1, 2)), 0.2)[0]
 
 
 @pytest.mark.parametrize("crowd", ["replay", "social_force"])
@@ -417,3 +419,28 @@ def test_an_agent_that_never_moves_has_no_path_shape_and_stood_still_throughout(
     assert m["path_length_m"][0] == 0.0
     assert np.isnan(m["path_efficiency"][0]) and np.isnan(m["path_irregularity_rad_per_m"][0])
     assert m["time_still_s"][0] == pytest.approx(100 / FPS)
+
+
+def test_a_pedestrian_whose_recorded_velocity_points_away_at_the_contact_still_closed_in() -> None:
+    # The walker comes at the standing agent at 1 m/s and touches it at frame 18 (0.18 m), then turns back at
+    # once: its recorded (central-difference) velocity there points away (+3.5 m/s along +x), yet the step that
+    # brought the contact was its own walk toward the agent.
+    approach = line(-1.5, -0.04, 9)
+    track = np.concatenate([approach, line(-1.5, 0.04, 5)])
+    scene = make_scene([(0, walker()), (10, track)])
+    first_contact = scene.track_offsets[1] + 8
+    assert scene.velocities[first_contact, 0] > 0 > scene.step_velocities[first_contact, 0]
+    m = attributed(scene, stand)
+    assert m["num_collisions"][0] == 1
+    assert (m["collisions_by_pedestrian"][0], m["collisions_by_agent"][0]) == (1, 0)
+
+
+@pytest.mark.parametrize("crowd", ["replay", "social_force"])
+def test_an_agent_that_never_moves_causes_no_collision(data_cfg: DataConfig, crowd: str) -> None:
+    # Every pedestrian of both test scenes replaced by a body that stands where the episode starts it.
+    for name in ("students003", "zara"):
+        scene = load_scene(name, data_cfg)
+        core = CrowdCore(scene, EnvConfig(scene=name, crowd=crowd), FeaturesConfig())
+        m = rollout_metrics(core, run_episodes(core, np.arange(scene.num_pedestrians), stand))
+        assert m["num_collisions"].sum() > 0, name  # it is walked into
+        assert m["collisions_by_agent"].sum() == 0, name
