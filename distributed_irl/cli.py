@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from distributed_irl.config import ConfigError, ExperimentConfig, load_config
+from distributed_irl.config import ConfigError, ExperimentConfig, LimitReached, load_config
 from distributed_irl.data.vsp import VspFormatError
 from distributed_irl.registry import CROWDS
 
@@ -305,6 +305,23 @@ def _worker_counts(text: str) -> list[int]:
     return counts
 
 
+def _print_bench(result: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
+    """A benchmark's result with this host's one-core GEMM rate beside it (measured after it, in the same sitting):
+    absolute rates compare across hosts only through it."""
+    from distributed_irl.runtime.bench.speed import HOST_GEMM_SHAPE, host_gemm_gflop_per_s
+
+    result = {**result, "host_gemm_gflop_per_s": host_gemm_gflop_per_s()}
+    rows, width = HOST_GEMM_SHAPE
+
+    def with_host(r: dict[str, Any]) -> str:
+        if text is _key_values:
+            return text(r)
+        shape = f"{rows}x{width} @ {width}x{width}"
+        return f"{text(r)}\nhost_gemm_gflop_per_s: {r['host_gemm_gflop_per_s']} (one core, fp32, {shape})"
+
+    _print(result, as_json, with_host)
+
+
 def cmd_bench_faults(args: argparse.Namespace) -> None:
     from distributed_irl.runtime.bench.faults import bench_faults
 
@@ -318,14 +335,15 @@ def cmd_bench_faults(args: argparse.Namespace) -> None:
         name=None,
     )
     result = bench_faults(dataclasses.replace(cfg, train=train), every_s=args.every_seconds)
-    _print(result, args.json, _faults_text)
+    _print_bench(result, args.json, _faults_text)
 
 
 def _faults_text(result: dict[str, Any]) -> str:
     periodic = result["worker_killed_periodically"]
     lines = [
         f"unfaulted: {result['clean']['wall_s']} s, completed {result['clean']['completed']}",
-        f"a worker killed every {periodic['every_s']:g} s ({periodic['kills']} kills): {periodic['wall_s']} s,"
+        f"a worker killed every {periodic['every_s']:g} s ({periodic['kills']} kills of {periodic['kills_wanted']}"
+        f" wanted, {periodic['replacements']} workers replaced): {periodic['wall_s']} s,"
         f" slowdown {periodic['slowdown']:+.1%}, completed {periodic['completed']},"
         f" {periodic['lost_transitions_per_kill']} transitions lost per kill (a chunk: {result['chunk_transitions']})",
     ]
@@ -341,14 +359,14 @@ def cmd_bench_env(args: argparse.Namespace) -> None:
     from distributed_irl.runtime.bench.speed import bench_env
 
     result = bench_env(_config(args), num_envs=args.num_envs, seconds=args.seconds)
-    _print(result, args.json, _key_values)
+    _print_bench(result, args.json, _key_values)
 
 
 def cmd_bench_learner(args: argparse.Namespace) -> None:
     from distributed_irl.runtime.bench.speed import bench_learner
 
     result = bench_learner(_config(args), seconds=args.seconds)
-    _print(result, args.json, _key_values)
+    _print_bench(result, args.json, _key_values)
 
 
 def cmd_bench_system(args: argparse.Namespace) -> None:
@@ -358,11 +376,11 @@ def cmd_bench_system(args: argparse.Namespace) -> None:
         raise CommandError("--workers and --jobs are two different measurements; give one")
     if args.jobs is not None:
         result = bench_jobs(_config(args), args.jobs, iterations=args.iterations, warmup_steps=args.warmup_steps)
-        _print(result, args.json, _key_values)
+        _print_bench(result, args.json, _key_values)
         return
     if args.workers is None:
         result = bench_system(_config(args), iterations=args.iterations, warmup_steps=args.warmup_steps)
-        _print(result, args.json, _key_values)
+        _print_bench(result, args.json, _key_values)
         return
     result = bench_scaling(_config(args), args.workers, iterations=args.iterations)
 
@@ -371,14 +389,14 @@ def cmd_bench_system(args: argparse.Namespace) -> None:
         ceiling = r["replay_ingest_transitions_per_s"]
         return "\n".join([*lines, f"replay ingest: {ceiling} transitions/s (chunks of {r['chunk_transitions']})"])
 
-    _print(result, args.json, text)
+    _print_bench(result, args.json, text)
 
 
 def cmd_bench_deploy(args: argparse.Namespace) -> None:
     from distributed_irl.runtime.bench.speed import bench_deploy
 
     result = bench_deploy(_config(args), num_people=args.people, seconds=args.seconds)
-    _print(result, args.json, _key_values)
+    _print_bench(result, args.json, _key_values)
 
 
 # --------------------------------------------------------------------------- export
@@ -729,7 +747,11 @@ def _add_bench(commands: _Commands) -> None:
         "--iterations", type=_POSITIVE_INT, default=6000, help="budget of each run (default 6000)"
     )
     bench_faults.add_argument(
-        "--every-seconds", type=_SECONDS, default=60.0, help="kill a rollout worker this often in the second run"
+        "--every-seconds",
+        type=_SECONDS,
+        default=60.0,
+        help="kill a rollout worker at least this often in the second run (more often where the run is too short"
+        " for twice the kills Ray's restarts allow)",
     )
     _finish(bench_faults, cmd_bench_faults)
     _add_bench_system(bench)
@@ -796,6 +818,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"distributed-irl: error: {message}", file=sys.stderr)
         return 2
+    except LimitReached as exc:  # a run stopped where its config said to
+        print(f"distributed-irl: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -25,6 +25,10 @@ class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
 
 
+class LimitReached(RuntimeError):
+    """A run stopped at a limit its config sets (the message names the key and the count)."""
+
+
 def _check(condition: bool, key: str, message: str) -> None:
     if not condition:
         raise ConfigError(f"{key}: {message}")
@@ -559,7 +563,10 @@ class RuntimeConfig:
     of the run off them (when the machine has a core to spare and the run starts its own Ray). Set false when
     several local-mode trainings share one machine, or they all pin to the same cores."""
     max_worker_restarts: int = 3
-    """Times Ray restarts a rollout worker whose process died."""
+    """Times Ray restarts a rollout worker's process in place; once they are used up, the driver starts a fresh
+    worker in its slot (a worker's death never ends a run unless `max_worker_deaths_per_hour` says so)."""
+    max_worker_deaths_per_hour: int | None = None
+    """Stop the run once more rollout workers than this died within an hour (None: never stop for them)."""
     address: str = "auto"
     """Cluster mode: the Ray address to join (auto: the cluster this job runs in)."""
 
@@ -574,6 +581,11 @@ class RuntimeConfig:
         for name in ("worker_cpus", "sac_cpus", "reward_cpus"):
             _check(getattr(self, name) >= 0, f"runtime.{name}", "must be >= 0")
         _check(self.max_worker_restarts >= 0, "runtime.max_worker_restarts", "must be >= 0")
+        _check(
+            self.max_worker_deaths_per_hour is None or self.max_worker_deaths_per_hour >= 0,
+            "runtime.max_worker_deaths_per_hour",
+            "must be >= 0 (or null: no limit)",
+        )
 
 
 @dataclass(frozen=True)

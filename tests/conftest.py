@@ -18,6 +18,18 @@ REPO = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
 
 
+def pytest_report_header(config: pytest.Config) -> str | None:
+    """This host's one-core fp32 GEMM rate, before any test runs: the suite's times compare across hosts of one
+    kind (measured 52-138 GFLOP/s) only beside it. Once, in the process that reports (xdist's controller)."""
+    if hasattr(config, "workerinput"):
+        return None
+    from distributed_irl.runtime.bench.speed import HOST_GEMM_SHAPE, host_gemm_gflop_per_s
+
+    rows, width = HOST_GEMM_SHAPE
+    rate = host_gemm_gflop_per_s()
+    return f"host: one core's fp32 GEMM ({rows}x{width} @ {width}x{width}) at {rate} GFLOP/s"
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> Generator[None, None, None]:
     """The Ray tests in two xdist groups (`make test` runs `-n 2 --dist loadgroup`), each run in order on one

@@ -36,6 +36,10 @@ def test_base_config_and_overrides() -> None:
         ("data: [1\n", "invalid YAML"),
         ("sac:\n  init_from_bc: -5\n", "sac.init_from_bc: must be >= 0"),
         ("bc:\n  batch_size: 0\n", "bc.batch_size: must be >= 1"),
+        ("runtime:\n  max_worker_restarts: -1\n", "runtime.max_worker_restarts: must be >= 0"),
+        ("runtime:\n  max_worker_restarts: 2.5\n", "runtime.max_worker_restarts: expected an integer"),
+        ("runtime:\n  max_worker_deaths_per_hour: -1\n", "runtime.max_worker_deaths_per_hour: must be >= 0"),
+        ("runtime:\n  max_worker_deaths_per_hour: many\n", "runtime.max_worker_deaths_per_hour: expected an integer"),
     ],
 )
 def test_bad_values_name_the_key_and_file(tmp_path: Path, text: str, fragment: str) -> None:

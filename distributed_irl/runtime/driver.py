@@ -10,7 +10,9 @@ to every consumer. The replay's rate limits keep the paper's ratios (one SAC upd
 one reward update per `reward_every` env steps), so asynchrony changes speed, not the algorithm.
 
 Faults: a rollout worker whose process dies is restarted by Ray (`max_restarts`) and gets the
-latest weights with its next chunk; a learner or replay actor that dies makes the driver rebuild
+latest weights with its next chunk; once Ray's restarts of it are used up (or it does not come back), the
+driver starts a fresh worker in its slot, so a worker's death ends a run only where the user set a limit
+(`runtime.max_worker_deaths_per_hour`); a learner or replay actor that dies makes the driver rebuild
 all three from the last checkpoint (replay snapshot included). A killed driver is continued with
 `--resume`. Checkpoints are taken at a consistent cut: the driver drains every call in flight.
 
@@ -25,6 +27,7 @@ import json
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +40,7 @@ from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
 from distributed_irl.components.builder import Builder
-from distributed_irl.config import ExperimentConfig
+from distributed_irl.config import ExperimentConfig, LimitReached
 from distributed_irl.registry import plugins
 from distributed_irl.replay import ReplayBuffer
 from distributed_irl.runs import MetricsLogger, latest_checkpoint, load_checkpoint, save_checkpoint
@@ -50,6 +53,7 @@ from distributed_irl.types import Weights
 _WAIT_S = 0.05
 _MAX_REBUILDS = 3
 _MAX_RESTART_S = 300
+_HOUR_S = 3600.0
 
 
 class Call(enum.Enum):
@@ -76,8 +80,6 @@ class WorkerSlot:
     """Policy version its last chunk was collected with."""
     process: str | None = None
     """Process of its last chunk (None: unknown, or its death was already counted)."""
-    failures: int = 0
-    """Deaths since its last chunk."""
     restarting: int = 0
     """Calls that failed since it last answered (each waits a second; `_MAX_RESTART_S` is too many)."""
     answered: bool = True
@@ -102,28 +104,15 @@ class RayTrainer:
         self.schedule = self.build.schedule
         self.plugins = plugins(cfg.train.algo, cfg.env.crowd)
         self.placements = _bundle_placements(cfg)
-        # Torch inside each worker follows OMP_NUM_THREADS (set in the runtime env) = train.torch_threads.
-        self.workers = [
-            WorkerSlot(
-                start_actor(
-                    _RolloutWorker,
-                    {
-                        "num_cpus": rt.worker_cpus,
-                        "max_restarts": rt.max_worker_restarts,
-                        "max_task_retries": 0,
-                        **where,
-                    },
-                    self.plugins,
-                    **self.build.worker_kwargs(i, rt.num_rollout_workers),
-                )
-            )
-            for i, where in enumerate(self.placements[: rt.num_rollout_workers])
-        ]
+        self.workers = [WorkerSlot(self._start_worker(i)) for i in range(rt.num_rollout_workers)]
         self._start_stateful_actors()
         self.counters = Counters()
         self.replay_open = True
         """Whether the replay took more chunks at the last receipt; asked afresh when no chunk is in flight."""
         self.worker_restarts = 0
+        self.worker_deaths: deque[float] = deque()
+        """When each worker death of the last hour happened (`time.monotonic`), for the user's limit."""
+        self.worker_replacements = 0
         self.actor_rebuilds = 0
         self.window = MetricsWindow()
         self.pending: dict[Any, tuple[Call, int]] = {}
@@ -137,6 +126,14 @@ class RayTrainer:
         self.chunk_size = rt.chunk_steps * cfg.train.num_envs
         self.meter: Progress | None = None
         """The running loop's progress bar and rates (`run`)."""
+
+    def _start_worker(self, index: int) -> Any:
+        """Rollout worker `index` as a fresh actor in its own bundle (torch in it follows OMP_NUM_THREADS, set in
+        the runtime env to train.torch_threads)."""
+        rt = self.cfg.runtime
+        options = {"num_cpus": rt.worker_cpus, "max_restarts": rt.max_worker_restarts, "max_task_retries": 0}
+        kwargs = self.build.worker_kwargs(index, rt.num_rollout_workers)
+        return start_actor(_RolloutWorker, {**options, **self.placements[index]}, self.plugins, **kwargs)
 
     def _start_stateful_actors(self) -> None:
         rt = self.cfg.runtime
@@ -237,9 +234,6 @@ class RayTrainer:
         """A learner or the replay died: start all three afresh from the last checkpoint (or from scratch)."""
         if self.actor_rebuilds >= _MAX_REBUILDS:
             raise RuntimeError(f"{self.run_dir}: giving up after {self.actor_rebuilds} rebuilds; last: {reason}")
-        for handle in (self.sac, self.reward, self.replay):
-            if handle is not None:
-                ray.kill(handle, no_restart=True)
         before = self.counters.env_steps
         self._start_stateful_actors()
         folder = latest_checkpoint(self.run_dir)
@@ -328,8 +322,6 @@ class RayTrainer:
 
     def on_worker_answer(self, kind: Call, index: int, result: Any) -> None:
         worker = self.workers[index]
-        if kind is not Call.PING:  # a chunk, not an answer, ends a streak of deaths
-            worker.failures = 0
         worker.restarting = 0
         worker.answered = True
         if kind is Call.PING:
@@ -347,7 +339,7 @@ class RayTrainer:
         before, worker.process = worker.process, receipt.process
         if before is not None and receipt.process != before:
             # Ray restarted the worker between two calls: no call failed, yet its process is new.
-            self.worker_restarts += 1
+            self.count_worker_death()
             self.event("worker_restarted", worker=index, error="restarted between calls")
         if receipt.policy_version < 0 <= worker.sent_version:
             worker.sent_version = -1  # weights were sent, yet the chunk knows none: send them again
@@ -378,23 +370,43 @@ class RayTrainer:
 
     def on_worker_death(self, kind: Call, index: int, exc: RayActorError) -> None:
         worker = self.workers[index]
-        gone = kind is Call.PING and not isinstance(exc, ActorUnavailableError)  # no restart left
-        if worker.restarting > _MAX_RESTART_S or gone:
-            raise RuntimeError(f"rollout worker {index} did not come back: {exc}") from exc
+        gone = kind is Call.PING and not isinstance(exc, ActorUnavailableError)  # Ray's restarts are used up
         if kind is not Call.PING and worker.answered:
             worker.answered = False
-            self.worker_restarts += 1
-            worker.failures += 1
-            if worker.failures > self.cfg.runtime.max_worker_restarts + 1:
-                raise RuntimeError(f"rollout worker {index} keeps failing: {exc}") from exc
+            self.count_worker_death()
             lost = self.chunk_size if kind is Call.CHUNK else 0  # the chunk it was collecting
             self.event("worker_restarted", worker=index, error=type(exc).__name__, lost_transitions=lost)
-        worker.restarting += 1
-        worker.sent_version = -1  # the restarted worker needs the weights again
-        worker.process = None  # counted: its next process is no new death
-        time.sleep(1.0)  # give Ray the moment it needs to bring the process back
+        if worker.restarting > _MAX_RESTART_S or gone:
+            self.replace_worker(index, "no restart left" if gone else f"not back after {_MAX_RESTART_S} calls")
+        else:
+            worker.restarting += 1
+            worker.sent_version = -1  # the restarted worker needs the weights again
+            worker.process = None  # counted: its next process is no new death
+            time.sleep(1.0)  # give Ray the moment it needs to bring the process back
         if kind is Call.ROLLOUT:
             self.rebuild(f"roll-out worker {index} died during the reward update's roll-outs")
+
+    def count_worker_death(self) -> None:
+        """One more worker death; past the user's hourly limit (if any) the run stops, naming the key."""
+        self.worker_restarts += 1
+        now = time.monotonic()
+        self.worker_deaths.append(now)
+        while self.worker_deaths and self.worker_deaths[0] <= now - _HOUR_S:
+            self.worker_deaths.popleft()
+        limit = self.cfg.runtime.max_worker_deaths_per_hour
+        if limit is not None and len(self.worker_deaths) > limit:
+            raise LimitReached(
+                f"{len(self.worker_deaths)} rollout worker deaths within the last hour, more than"
+                f" runtime.max_worker_deaths_per_hour={limit}"
+            )
+
+    def replace_worker(self, index: int, reason: str) -> None:
+        """A fresh worker in slot `index` (same arguments, so the same seeds and env slots as Ray's restart would
+        give); it gets the current weights with its first chunk."""
+        ray.kill(self.workers[index].handle, no_restart=True)
+        self.workers[index] = WorkerSlot(self._start_worker(index))
+        self.worker_replacements += 1
+        self.event("worker_replaced", worker=index, reason=reason)
 
     def drain(self) -> None:
         """Finish the calls in flight and launch none: a cut within one learner call and one chunk per worker.
@@ -418,7 +430,15 @@ class RayTrainer:
         self.sac_launched, self.reward_launched = self.counters.sac_updates, self.counters.reward_updates
 
     def rebuild(self, reason: str) -> None:
-        """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there."""
+        """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there.
+
+        The learners and the replay are killed first, so that their calls in flight fail at once: a live learner's
+        call waits on the replay's rate limit, which a dead partner never opens, and would hold the rebuild for its
+        whole timeout.
+        """
+        for handle in (self.sac, self.reward, self.replay):
+            if handle is not None:
+                ray.kill(handle, no_restart=True)
         for ref in list(self.pending):
             self.pending.pop(ref)
             try:

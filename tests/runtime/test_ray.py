@@ -389,3 +389,71 @@ def test_a_worker_dying_at_any_point_of_its_write_is_a_restart(
     events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     faults = [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")]
     assert faults == ["worker_restarted"] * len(STAGES)
+
+
+class _WorkerThatKeepsDying(_RolloutWorker):
+    """A rollout worker whose process exits in its first chunks after warm-up until a file counts `times` deaths
+    (a fresh worker in its slot included), then carries on."""
+
+    def __init__(self, deaths: str, times: int, plugins: dict[str, Any], **kwargs: Any) -> None:
+        super().__init__(plugins, **kwargs)
+        self.deaths, self.times = Path(deaths), times
+
+    def collect_into(self, replay: Any, num_steps: int, random: bool, weights: Any) -> Any:
+        died = int(self.deaths.read_text()) if self.deaths.exists() else 0
+        if random or died >= self.times:
+            return super().collect_into(replay, num_steps, random, weights)
+        self.deaths.write_text(str(died + 1))
+        os._exit(1)
+
+
+def _keeps_dying(monkeypatch: pytest.MonkeyPatch, deaths: Path, times: int) -> None:
+    from ray import cloudpickle
+
+    from distributed_irl.runtime import driver
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+    class Dying(_WorkerThatKeepsDying):
+        def __init__(self, plugins: dict[str, Any], **kwargs: Any) -> None:
+            super().__init__(str(deaths), times, plugins, **kwargs)
+
+    monkeypatch.setattr(driver, "_RolloutWorker", Dying)
+
+
+def test_a_worker_that_dies_more_often_than_ray_restarts_it_is_replaced_and_the_run_ends_at_its_budget(
+    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    deaths = tmp_path / "deaths"
+    _keeps_dying(monkeypatch, deaths, times=4)
+    cfg = tiny_cfg(*SCHEDULE, "train.name=replaced", "train.iterations=300", "runtime.max_worker_restarts=1")
+    run_dir, last = train_ray(cfg, mode="local", progress=False)
+    assert deaths.read_text() == "4"
+    assert last["iteration"] == 300 and last["env_steps"] == 300  # the exact budget
+    assert last["sac_updates"] == 300 - 100 and last["worker_restarts"] == 4
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    # Ray restarts it once, then the next death leaves no restart: a fresh worker, which Ray restarts once again.
+    faults = [e["event"] for e in events if e["event"] in ("worker_restarted", "worker_replaced")]
+    assert faults == ["worker_restarted"] * 2 + ["worker_replaced"] + ["worker_restarted"] * 2 + ["worker_replaced"]
+
+
+def test_a_limit_on_worker_deaths_per_hour_stops_the_run_with_one_line(
+    ray_local: object,
+    tiny_cfg: Any,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from distributed_irl.cli import main
+    from distributed_irl.config import save_config
+
+    _keeps_dying(monkeypatch, tmp_path / "deaths", times=10)
+    config = tmp_path / "config.yaml"
+    save_config(tiny_cfg(*SCHEDULE, "train.name=limited", "runtime.max_worker_deaths_per_hour=2"), config)
+    capsys.readouterr()
+    assert main(["train", "--mode", "local", "--json", "--config", str(config)]) == 1
+    error = [line for line in capsys.readouterr().err.splitlines() if line.startswith("distributed-irl: error")]
+    assert error == [
+        "distributed-irl: error: 3 rollout worker deaths within the last hour, more than"
+        " runtime.max_worker_deaths_per_hour=2"
+    ]

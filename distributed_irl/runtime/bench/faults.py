@@ -2,7 +2,9 @@
 
 Three trainings of the same config, each `train --mode local` in its own process (its own Ray):
   1. unfaulted, for the wall time;
-  2. a rollout worker killed every `every_s` seconds, for the slowdown against (1);
+  2. a rollout worker killed every `every_s` seconds, or more often, so that the run takes at least
+     `periodic_kills(cfg)` kills, twice what Ray's restarts allow (each worker's `max_worker_restarts`
+     and the death that uses them up): the driver must replace workers. For the slowdown against (1);
   3. each fault once, in turn, at even shares of the first half of the budget (the second half leaves
      room for the recoveries, which send the run back to its last checkpoint): a rollout worker, the
      replay actor, the SAC learner, the reward learner, then the driver (its whole process group),
@@ -118,6 +120,16 @@ def _budget_met(run_dir: Path, cfg: ExperimentConfig) -> bool:
     )
 
 
+_MIN_KILL_EVERY_S = 2.0
+"""Kills closer than this would strike a worker that Ray is still bringing back."""
+
+
+def periodic_kills(cfg: ExperimentConfig) -> int:
+    """Kills of the periodic run: twice the deaths Ray's restarts absorb over every worker, at least 2."""
+    rt = cfg.runtime
+    return 2 * (rt.max_worker_restarts + 1) * rt.num_rollout_workers
+
+
 def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float = 1800.0) -> dict[str, Any]:
     """Fault figures of a local-mode training of `cfg` (see the module docstring); run dirs in a temp folder."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,13 +142,16 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
         clean_ok = _finish(_start(config, "clean"), timeout_s) == 0 and _budget_met(runs / "clean", cfg)
         clean_s = time.time() - start
 
-        # 2. A rollout worker killed every `every_s` seconds.
+        # 2. A rollout worker killed every `every_s` seconds, or often enough that `target` kills fit in the first
+        # half of the unfaulted run's time.
+        target = periodic_kills(cfg)
+        interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.5 * clean_s / target))
         start = time.time()
         periodic = _start(config, "periodic")
         kills = 0
         while periodic.poll() is None and time.time() - start < timeout_s:
             try:
-                periodic.wait(timeout=every_s)
+                periodic.wait(timeout=interval)
             except subprocess.TimeoutExpired:
                 kills += _kill_actor(ACTOR_TITLES["rollout_worker"], periodic)
         periodic_ok = _finish(periodic, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
@@ -154,8 +169,11 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
         "errors": errors,
         "clean": {"completed": clean_ok, "wall_s": round(clean_s, 1)},
         "worker_killed_periodically": {
-            "every_s": every_s,
+            "every_s": round(interval, 2),
             "kills": kills,
+            "kills_wanted": target,
+            "restart_budget": cfg.runtime.max_worker_restarts,
+            "replacements": sum(e["event"] == "worker_replaced" for e in periodic_events),
             "completed": periodic_ok,
             "wall_s": round(periodic_s, 1),
             "slowdown": round(periodic_s / clean_s - 1.0, 3),

@@ -228,6 +228,23 @@ def gemm_gflop_per_s(rows: int, width: int, seconds: float = 2.0) -> float:
     return _rate(multiply, seconds) * calls * 2 * rows * width * width / 1e9
 
 
+HOST_GEMM_SHAPE = (512, 256)
+"""(rows, width) of the matmul that rates a host: the paper-size SAC update's main shape."""
+
+
+def host_gemm_gflop_per_s(seconds: float = 1.0) -> float:
+    """This host's one-core fp32 GEMM rate (`gemm_gflop_per_s` at `HOST_GEMM_SHAPE` on one thread): printed beside
+    every timing, since hosts of one kind differ by more than 2x."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return round(gemm_gflop_per_s(*HOST_GEMM_SHAPE, seconds=seconds), 1)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     import torch
 
