@@ -44,11 +44,11 @@ common=()
 methods=(replay_irl det_medirl sac_handcrafted bc)
 case "$scale" in
     smoke)
-        common=("sac.hidden_sizes=[64, 64]" sac.batch_size=64 "irl.hidden_sizes=[32, 32]" env.max_steps=100
+        common=("sac.hidden_sizes=[64, 64]" sac.batch_size=64 "irl.hidden_sizes=[32, 32]" env.max_steps=60
                 train.warmup_steps=200 irl.num_expert_episodes=4 irl.num_agent_episodes=4)
-        replay_irl=(train.iterations=600 train.log_every=50 train.checkpoint_every=600)
+        replay_irl=(train.iterations=400 train.log_every=50 train.checkpoint_every=400)
         det_medirl=(train.iterations=3 train.det_medirl_env_steps=200 train.log_every=1 train.checkpoint_every=3)
-        sac_handcrafted=(train.iterations=600 train.log_every=50 train.checkpoint_every=600)
+        sac_handcrafted=(train.iterations=400 train.log_every=50 train.checkpoint_every=400)
         bc=(train.iterations=100 train.log_every=20 train.checkpoint_every=100)
         ;;
     reduced)

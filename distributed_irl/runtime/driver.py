@@ -432,19 +432,15 @@ class RayTrainer:
     def rebuild(self, reason: str) -> None:
         """Drop the calls in flight, rebuild learners and replay from the last checkpoint, relaunch from there.
 
-        The learners and the replay are killed first, so that their calls in flight fail at once: a live learner's
-        call waits on the replay's rate limit, which a dead partner never opens, and would hold the rebuild for its
-        whole timeout.
+        The learners and the replay are killed, and the calls in flight dropped without waiting for them: a live
+        learner's call waits on the replay's rate limit, which a dead partner never opens, and a worker's ping
+        waits for Ray to bring its process back. A worker's dropped chunk still runs, into the dead replay, and its
+        next call queues behind it.
         """
         for handle in (self.sac, self.reward, self.replay):
             if handle is not None:
                 ray.kill(handle, no_restart=True)
-        for ref in list(self.pending):
-            self.pending.pop(ref)
-            try:
-                ray.get(ref, timeout=30)
-            except Exception:  # noqa: BLE001 - the calls of a dead actor fail; they are rebuilt anyway
-                pass
+        self.pending.clear()
         self.draining = self.reward_starved = False  # the rebuilt actors start from the checkpoint's counts
         self.rebuild_from_checkpoint(reason)
         self.relaunch_from_counters()

@@ -224,5 +224,5 @@ def test_reproduce_run_again_redoes_nothing(smoke_reproduction: tuple[Path, subp
     stamps = {path: path.stat().st_mtime_ns for path in kept}
     again = _reproduce(out)
     assert again.returncode == 0, again.stderr[-2000:]
-    assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000600"
+    assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000400"
     assert len(kept) >= 8 * 3 and {path: path.stat().st_mtime_ns for path in kept} == stamps

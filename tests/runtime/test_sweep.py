@@ -36,11 +36,16 @@ TINY = {
 }
 
 
-def write_sweep(tmp_path: Path, cache_dir: str, **settings: Any) -> Path:
+def write_sweep(tmp_path: Path, cache_dir: str, iterations: int = 300, **settings: Any) -> Path:
     sweep = {
         "base": str(REPO / "configs" / "quickstart.yaml"),
         "name": "tiny",
-        "overrides": {**TINY, "data.cache_dir": cache_dir, "data.ucy_dir": str(REPO / "data" / "ucy")},
+        "overrides": {
+            **TINY,
+            "train.iterations": iterations,
+            "data.cache_dir": cache_dir,
+            "data.ucy_dir": str(REPO / "data" / "ucy"),
+        },
         "space": {"train.reward_every": {"grid": [1, 2, 3, 40]}},
         "metric": "env_steps_per_reward_update",
         "mode": "min",
@@ -131,6 +136,7 @@ def test_resumed_sweep_does_not_rerun_finished_trials(ray_local: Any, tmp_path: 
     path = write_sweep(
         tmp_path,
         data_cfg.cache_dir,
+        iterations=200,  # two checkpoints a trial: enough to interrupt between trials
         space={"train.reward_every": {"grid": [1, 2, 3]}},
         scheduler={"type": "fifo"},
         max_concurrent=1,
@@ -145,7 +151,7 @@ def test_resumed_sweep_does_not_rerun_finished_trials(ray_local: Any, tmp_path: 
         done = []
         for run_dir in sorted((root / "runs").glob("trial-*")):
             checkpoint = latest_checkpoint(run_dir)
-            if checkpoint is not None and checkpoint.name == "iter-000000300":
+            if checkpoint is not None and checkpoint.name == "iter-000000200":
                 done.append(run_dir)
         return done
 
