@@ -163,6 +163,32 @@ def cmd_data_demos(args: argparse.Namespace) -> None:
     _print(rows, args.json, text)
 
 
+def cmd_baselines_tune(args: argparse.Namespace) -> None:
+    from distributed_irl.eval.baselines import tune_social_force_robot
+
+    cfg = _config(args)
+    (scene,) = _scene_names(cfg, [args.scene])
+
+    def say(row: dict[str, Any]) -> None:  # progress on stderr, one cell at a time (a few seconds each)
+        print(
+            f"strength {row['strength_mps']:g} m/s, range {row['range_m']:g} m: success {row['success']:.3f},"
+            f" the robot's collision steps {row['collisions_by_agent']:.3f}, intimate {row['intimate_intrusions']:.1f}",
+            file=sys.stderr,
+        )
+
+    result = tune_social_force_robot(cfg, scene, args.strengths, args.ranges, on_cell=say)
+
+    def text(r: dict[str, Any]) -> str:
+        best = r["best"]
+        return (
+            f"best on {r['scene']} ({r['episodes']} episodes, {r['crowd']} crowd): success {best['success']:.3f} at"
+            f" baselines.social_force_robot.strength_mps={best['strength_mps']:g}"
+            f" baselines.social_force_robot.range_m={best['range_m']:g}"
+        )
+
+    _print(result, args.json, text)
+
+
 def cmd_data_tolerance(args: argparse.Namespace) -> None:
     from distributed_irl.eval.tolerance import TOLERANCE_COLUMNS, replay_tolerance
 
@@ -268,14 +294,14 @@ _COUNT = _number(int, 0, strict=False)
 _SECONDS = _number(float, 0, strict=True)
 
 
-def _paces(text: str) -> list[float]:
+def _positive_numbers(text: str) -> list[float]:
     try:
-        paces = [float(part) for part in text.split(",")]
+        numbers = [float(part) for part in text.split(",")]
     except ValueError:
-        paces = []
-    if not paces or not all(math.isfinite(p) and p > 0 for p in paces):
-        raise argparse.ArgumentTypeError(f"expected positive paces like 0.9,1,1.1, got {text!r}")
-    return paces
+        numbers = []
+    if not numbers or not all(math.isfinite(x) and x > 0 for x in numbers):
+        raise argparse.ArgumentTypeError(f"expected positive numbers like 0.9,1,1.1, got {text!r}")
+    return numbers
 
 
 def _column_names(text: str) -> tuple[str, ...]:
@@ -586,6 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep(commands)
     _add_bench(commands)
     _add_export(commands)
+    _add_baselines(commands)
     return parser
 
 
@@ -610,7 +637,7 @@ def _add_data(commands: _Commands) -> None:
     )
     tolerance.add_argument(
         "--paces",
-        type=_paces,
+        type=_positive_numbers,
         default=[0.8, 0.9, 1.0, 1.1, 1.25],
         metavar="P,P,...",
         help="paces (default 0.8,...,1.25)",
@@ -651,6 +678,31 @@ def _add_render(commands: _Commands) -> None:
     )
     render.add_argument("--checkpoint", default=None, help=CHECKPOINT_HELP)
     _finish(render, cmd_render)
+
+
+def _add_baselines(commands: _Commands) -> None:
+    baselines = commands.add_parser(
+        "baselines", help="the baselines that learn nothing (the straight walk, the social-force robot)"
+    ).add_subparsers(dest="baselines_command", required=True, metavar="SUBCOMMAND")
+    tune = baselines.add_parser(
+        "tune", help="choose the social-force robot's strength and range on a training scene, from a grid"
+    )
+    tune.add_argument("--scene", default="students001", help="the scene to tune on (default: students001)")
+    tune.add_argument(
+        "--strengths",
+        type=_positive_numbers,
+        default=[0.5, 1.0, 2.0, 4.0],
+        metavar="S,S,...",
+        help="push at contact, m/s (default 0.5,1,2,4)",
+    )
+    tune.add_argument(
+        "--ranges",
+        type=_positive_numbers,
+        default=[0.2, 0.4, 0.8],
+        metavar="R,R,...",
+        help="fade, m (default 0.2,0.4,0.8)",
+    )
+    _finish(tune, cmd_baselines_tune, "print JSON instead of the best cell")
 
 
 def _add_train(commands: _Commands) -> None:

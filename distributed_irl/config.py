@@ -589,6 +589,40 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class SocialForceRobotConfig:
+    """The social-force robot baseline (`envs.controllers.social_force_robot`): the goal's pull at `speed_mps`
+    plus strength * exp(-gap / range) away from each person within the cutoff (gap: between the discs).
+    `strength_mps` and `range_m` were chosen on students001 only (`distributed-irl baselines tune`)."""
+
+    speed_mps: float = 1.25
+    """Its walking speed toward the goal (near people's pace)."""
+    strength_mps: float = 4.0
+    """The push of a person at contact (gap 0), in m/s of desired velocity."""
+    range_m: float = 0.2
+    """How fast the push fades with the gap between the discs."""
+    cutoff_m: float = 3.0
+    """People farther than this push nothing."""
+
+    def __post_init__(self) -> None:
+        for name in ("speed_mps", "range_m", "cutoff_m"):
+            _check(getattr(self, name) > 0, f"baselines.social_force_robot.{name}", "must be > 0")
+        _check(self.strength_mps >= 0, "baselines.social_force_robot.strength_mps", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class BaselinesConfig:
+    """The two baselines that learn nothing, evaluated beside every run and the ground truth."""
+
+    straight_walk_speed_mps: float = 1.25
+    """The straight walk's speed straight at the goal (near people's pace)."""
+    social_force_robot: SocialForceRobotConfig = field(default_factory=SocialForceRobotConfig)
+    """The social-force robot."""
+
+    def __post_init__(self) -> None:
+        _check(self.straight_walk_speed_mps > 0, "baselines.straight_walk_speed_mps", "must be > 0")
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """The whole configuration tree of a run."""
 
@@ -610,6 +644,8 @@ class ExperimentConfig:
     """Algorithm and schedule."""
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     """Ray actor-learner runtime."""
+    baselines: BaselinesConfig = field(default_factory=BaselinesConfig)
+    """The baselines evaluated beside every run."""
     seed: int = 0
     """Root seed; every component derives its own from it."""
 

@@ -15,8 +15,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
+from distributed_irl.config import BaselinesConfig, DataConfig, EnvConfig, FeaturesConfig, SACConfig
 from distributed_irl.data.scenes import load_scene, write_parquet_atomic
+from distributed_irl.envs.controllers import BASELINES, baseline_actor
 from distributed_irl.envs.rollouts import run_episodes
 from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.metrics import rollout_metrics
@@ -26,6 +27,8 @@ from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
 
 GROUND_TRUTH = "ground_truth"
 """The method name of the human reference rows (the replaced pedestrian's own path)."""
+REFERENCES = (*BASELINES, GROUND_TRUTH)
+"""What every run is evaluated beside: the baselines that learn nothing and the ground truth."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,9 +49,11 @@ class Evaluator:
         data_cfg: DataConfig,
         scenes: list[str],
         torch_threads: int = 1,
+        baselines: BaselinesConfig | None = None,
     ) -> None:
         torch.set_num_threads(torch_threads)
         self.features_cfg = features_cfg
+        self.baselines = baselines or BaselinesConfig()
         self.cores = {
             name: CrowdCore(load_scene(name, data_cfg), dataclasses.replace(env_cfg, scene=name), features_cfg)
             for name in scenes
@@ -57,16 +62,18 @@ class Evaluator:
     def num_pedestrians(self) -> dict[str, int]:
         return {name: core.scene.num_pedestrians for name, core in self.cores.items()}
 
-    def evaluate(self, scene: str, pedestrians: np.ndarray, policy: PolicySpec | None) -> dict[str, np.ndarray]:
+    def evaluate(self, scene: str, pedestrians: np.ndarray, policy: PolicySpec | str) -> dict[str, np.ndarray]:
         """Metric columns (see `episode_metrics`) of one episode per pedestrian, run to its end.
 
-        `policy` None replays the ground truth through the env's tracker; otherwise the policy acts
-        deterministically (its mean action).
+        `policy` a reference's name: the ground truth through the env's tracker, or a baseline
+        (`envs.controllers`); a `PolicySpec`: the trained policy, acting deterministically (its mean action).
         """
         core = self.cores[scene]
         pedestrians = np.asarray(pedestrians, dtype=np.int64)
+        if isinstance(policy, str) and policy != GROUND_TRUTH:
+            return rollout_metrics(core, run_episodes(core, pedestrians, baseline_actor(core, policy, self.baselines)))
         net = None
-        if policy is not None:
+        if isinstance(policy, PolicySpec):
             sac = policy.sac
             net = TanhGaussianPolicy(
                 feature_dim(self.features_cfg), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max

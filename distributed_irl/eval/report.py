@@ -21,7 +21,7 @@ import numpy as np
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.render import SceneRenderer, write_video
 from distributed_irl.envs.simulator import CrowdCore
-from distributed_irl.eval.evaluate import GROUND_TRUTH, read_table
+from distributed_irl.eval.evaluate import GROUND_TRUTH, REFERENCES, read_table
 from distributed_irl.eval.metrics import (
     CONDUCT_COLUMNS,
     CROWD_COLUMNS,
@@ -44,6 +44,8 @@ LABELS = {
     "det_medirl": "det-MEDIRL",
     "sac_handcrafted": "SAC (hand-crafted reward)",
     "bc": "BC (behaviour cloning)",
+    "straight_walk": "straight walk (baseline)",
+    "social_force_robot": "social-force robot (baseline)",
     GROUND_TRUTH: "ground truth",
 }
 COLOURS = {
@@ -51,6 +53,8 @@ COLOURS = {
     "det_medirl": "#ff7f0e",
     "sac_handcrafted": "#2ca02c",
     "bc": "#9467bd",
+    "straight_walk": "#bbbbbb",
+    "social_force_robot": "#8c8c8c",
     GROUND_TRUTH: "#555555",
 }
 EXTRA_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
@@ -58,10 +62,11 @@ EXTRA_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf
 
 
 def method_order(names: Any) -> list[str]:
-    """The paper's methods first, in the paper's order, then any other objective by name, the ground truth last."""
+    """The paper's methods first, in the paper's order, then any other objective by name, then the references (the
+    baselines and the ground truth, last)."""
     names = set(names)
-    others = sorted(names - set(METHODS))
-    return [m for m in METHODS[:-1] if m in names] + others + [GROUND_TRUTH] * (GROUND_TRUTH in names)
+    others = sorted(names - set(METHODS) - set(REFERENCES))
+    return [m for m in METHODS[:-1] if m in names] + others + [m for m in REFERENCES if m in names]
 
 
 def label(method: str) -> str:
@@ -132,8 +137,8 @@ def summarise(runs: list[_Run], crowd: str = "replay") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for scene in scenes:
         per_method: dict[str, Any] = {}
-        for method in method_order([run.algo for run in runs] + [GROUND_TRUTH]):
-            if method == GROUND_TRUTH:  # the same in every run: the first run evaluated in this crowd
+        for method in method_order([run.algo for run in runs] + list(REFERENCES)):
+            if method in REFERENCES:  # the same in every run: the first run evaluated in this crowd
                 frames = [f for f in (_rows(run, method, scene, crowd) for run in runs) if len(f)][:1]
             else:
                 frames = [_rows(run, method, scene, crowd) for run in runs if run.algo == method]

@@ -1,10 +1,11 @@
-"""`evaluate_runs`: every pedestrian of the test scenes, for each run and for the ground truth, on Ray actors.
+"""`evaluate_runs`: every pedestrian of the test scenes, for each run and for its references, on Ray actors.
 
 Each run gets `<run>/eval/episodes.parquet` (one row per crowd, method, scene and pedestrian: the run's
-policy and the ground truth it is compared with) and `<run>/eval/summary.json` (per-scene means, per crowd).
+policy and the references it is compared with, the two baselines and the ground truth) and
+`<run>/eval/summary.json` (per-scene means, per crowd).
 Evaluating in one crowd replaces that crowd's rows and keeps the other's, so a run can be evaluated in the
-replay crowd and in the social-force crowd and reported side by side. The ground truth is computed once per
-distinct env config and shared by the runs that use it.
+replay crowd and in the social-force crowd and reported side by side. The references are computed once per
+distinct env (and baselines) config and shared by the runs that use it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from tqdm import tqdm
 
 from distributed_irl.config import ExperimentConfig, config_to_dict
 from distributed_irl.eval.evaluate import (
-    GROUND_TRUTH,
+    REFERENCES,
     Evaluator,
     PolicySpec,
     metrics_table,
@@ -51,11 +52,11 @@ class _Run(NamedTuple):
     checkpoint: Path
     policy: PolicySpec
     env_key: str
-    """Runs with the same env, feature and data config share one ground truth and one actor pool."""
+    """Runs with the same env, feature, data and baselines config share the references and one actor pool."""
 
 
-_Group = tuple[str, int | None, str]
-"""What a task evaluates: (env key, run index or None for the ground truth, scene)."""
+_Group = tuple[str, int | str, str]
+"""What a task evaluates: (env key, run index or a reference's name, scene)."""
 
 _Task = tuple[_Group, np.ndarray]
 """A group and a chunk of its pedestrians."""
@@ -126,7 +127,7 @@ def _load_run(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: s
         raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
     folder = checkpoint_folder(run_dir, checkpoint)
     _, policy = load_policy(run_dir, folder)
-    env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data)], sort_keys=True)
+    env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data, cfg.baselines)], sort_keys=True)
     return _Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key)
 
 
@@ -139,7 +140,7 @@ def _start_pools(runs: list[_Run], scenes: list[str], workers: int) -> dict[str,
             args = (plugins(cfg.train.algo, cfg.env.crowd), cfg.env, cfg.features, cfg.data, scenes)
             options = {"num_cpus": cfg.runtime.worker_cpus}
             pools[run.env_key] = [
-                start_actor(_Evaluator, options, *args, cfg.train.torch_threads) for _ in range(workers)
+                start_actor(_Evaluator, options, *args, cfg.train.torch_threads, cfg.baselines) for _ in range(workers)
             ]
     return pools
 
@@ -154,11 +155,12 @@ class _Evaluator(Evaluator):
 
 
 def _tasks(runs: list[_Run], pools: dict[str, list[Any]], scenes: list[str]) -> list[_Task]:
-    """Every pedestrian of every scene, for the ground truth and each run of each pool, in chunks."""
+    """Every pedestrian of every scene, for the references and each run of each pool, in chunks."""
     sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
     tasks: list[_Task] = []
     for key in pools:
-        for index in [None, *(i for i, run in enumerate(runs) if run.env_key == key)]:
+        sources: list[int | str] = [*REFERENCES, *(i for i, run in enumerate(runs) if run.env_key == key)]
+        for index in sources:
             for scene in scenes:
                 everyone = np.arange(sizes[key][scene])
                 tasks.extend(
@@ -175,7 +177,7 @@ def _run_tasks(
     pending: dict[Any, int] = {}
     for number, ((key, index, scene), chunk) in enumerate(tasks):
         pool = pools[key]
-        spec = None if index is None else runs[index].policy
+        spec = index if isinstance(index, str) else runs[index].policy
         pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
     results: dict[int, dict[str, np.ndarray]] = {}
     with tqdm(
@@ -203,7 +205,7 @@ def _join_chunks(tasks: list[_Task], results: dict[int, dict[str, np.ndarray]]) 
 def _run_evaluation(
     index: int, run: _Run, scenes: list[str], joined: dict[_Group, dict[str, np.ndarray]], crowd: str
 ) -> tuple[list[pa.Table], dict[str, Any]]:
-    """The episode tables of run number `index` and of its ground truth, and the run's summary."""
+    """The episode tables of run number `index` and of its references, and the run's summary."""
     tables = []
     summary: dict[str, Any] = {
         "run_dir": str(run.dir),
@@ -214,14 +216,15 @@ def _run_evaluation(
         "scenes": {},
     }
     for scene in scenes:
-        for method, who in ((run.cfg.train.algo, index), (GROUND_TRUTH, None)):
+        evaluated: list[tuple[str, int | str]] = [(run.cfg.train.algo, index), *((name, name) for name in REFERENCES)]
+        for method, who in evaluated:
             columns = joined[(run.env_key, who, scene)]
             tables.append(
                 metrics_table(
                     columns,
                     run=run.dir.name,
                     method=method,
-                    seed=run.cfg.seed if who is not None else -1,
+                    seed=run.cfg.seed if isinstance(who, int) else -1,
                     checkpoint=run.checkpoint.name,
                     scene=scene,
                     crowd=crowd,

@@ -17,7 +17,7 @@ import pytest
 from distributed_irl.cli import main
 from distributed_irl.envs.rollouts import OUTCOMES
 from distributed_irl.eval.ablation import write_ablation
-from distributed_irl.eval.evaluate import GROUND_TRUTH
+from distributed_irl.eval.evaluate import GROUND_TRUTH, REFERENCES
 from distributed_irl.eval.report import write_report
 from distributed_irl.runtime.evaluation import evaluate_runs
 from distributed_irl.runtime.serial import train_serial
@@ -55,9 +55,15 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
         table = pq.read_table(run_dir / "eval" / "episodes.parquet").to_pandas()
         num = summary["scenes"][SCENE][GROUND_TRUTH]["episodes"]
         assert num > 300  # students003 keeps 358 pedestrians
-        for method in (summary["algo"], GROUND_TRUTH):
+        for method in (summary["algo"], *REFERENCES):
             rows = table[table["method"] == method]
             assert sorted(rows["pedestrian"]) == list(range(num))  # each pedestrian exactly once
+        # The baselines beside it: the straight walk walks straight, the social-force robot walks into fewer people.
+        means = table[table["crowd"] == "replay"].groupby("method")[["path_efficiency", "collisions_by_agent"]].mean()
+        assert means.loc["straight_walk", "path_efficiency"] > 0.95
+        assert (
+            means.loc["social_force_robot", "collisions_by_agent"] < means.loc["straight_walk", "collisions_by_agent"]
+        )
         gt = table[table["method"] == GROUND_TRUTH].sort_values("pedestrian")
         # The ground truth is the same replay for every run, and it follows the true path.
         if ground_truth is None:
@@ -79,7 +85,8 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
     (reactive,) = evaluate_runs(trained_runs[:1], [SCENE], num_workers=2, progress=False, crowd="social_force")
     assert reactive["crowd"] == "social_force"
     table = pq.read_table(trained_runs[0] / "eval" / "episodes.parquet").to_pandas()
-    assert table.groupby("crowd").size().to_dict() == {"replay": 2 * num, "social_force": 2 * num}
+    rows = (1 + len(REFERENCES)) * num  # the run's policy and its references
+    assert table.groupby("crowd").size().to_dict() == {"replay": rows, "social_force": rows}
     replayed = table[table["crowd"] == "replay"]
     assert (replayed["crowd_displacement_max_m"] == 0).all()
     gt = table[(table["crowd"] == "social_force") & (table["method"] == GROUND_TRUTH)]
@@ -93,7 +100,8 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
         assert (out / figure).stat().st_size > 1000
         assert f"]({figure})" in markdown
     assert report["summary"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 2
-    assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", GROUND_TRUTH}
+    assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", *REFERENCES}
+    assert "| straight walk (baseline) |" in markdown and "| social-force robot (baseline) |" in markdown
     assert "| students003 | success:" in markdown
     assert "How the episodes ended" in markdown
     assert report["reactive_crowd"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 1
@@ -148,12 +156,12 @@ def test_who_caused_the_collisions_and_the_path_reach_evaluate_report_and_ablati
         env = dataclasses.replace(cfg.env, crowd=crowd)
         evaluator = Evaluator(env, cfg.features, cfg.data, [SCENE])
         scenes: dict[str, Any] = {}
-        for method, who in ((cfg.train.algo, spec), (GROUND_TRUTH, None)):
+        for method, who in ((cfg.train.algo, spec), (GROUND_TRUTH, GROUND_TRUTH)):
             columns = evaluator.evaluate(SCENE, pedestrians, who)
             np.testing.assert_array_equal(
                 columns["collisions_by_agent"] + columns["collisions_by_pedestrian"], columns["num_collisions"]
             )
-            seed = -1 if who is None else cfg.seed
+            seed = -1 if isinstance(who, str) else cfg.seed
             tables.append(metrics_table(columns, run=run_dir.name, method=method, seed=seed, scene=SCENE, crowd=crowd))
             scenes[method] = {"episodes": len(pedestrians), **seed_means(columns)}
         summaries[crowd] = {"run_dir": str(run_dir), "algo": cfg.train.algo, "seed": cfg.seed}

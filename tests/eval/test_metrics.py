@@ -226,7 +226,7 @@ def test_replay_punishes_the_recorded_paths_walked_10_percent_slower(
     assert slower["success"] < 0.7 and slower["num_collisions"] > 5
     with pytest.raises(SystemExit):
         main(["data", "tolerance", "--paces", "1,0", *paths])
-    assert "expected positive paces like 0.9,1,1.1, got '1,0'" in capsys.readouterr().err
+    assert "expected positive numbers like 0.9,1,1.1, got '1,0'" in capsys.readouterr().err
 
 
 def test_the_report_orders_and_labels_any_registered_objective() -> None:
