@@ -55,7 +55,7 @@ import json, sys
 r = json.load(open(sys.argv[1]))
 p = r["worker_killed_periodically"]
 ok = r["clean"]["completed"] and p["completed"] and p["kills"] >= p["kills_wanted"] and all(f["survived"] for f in r["faults"])
-recovery = ", ".join(f"{f['fault']} {f['recovery_s']} s" for f in r["faults"])
+recovery = ", ".join(f"{f['fault']} {f.get('recovery_s')} s" for f in r["faults"])
 print(f"  completed {ok}: {p['kills']} periodic kills ({p['kills_wanted']} wanted, {p['replacements']} replaced); {recovery}")
 sys.exit(0 if ok else 1)
 PY
