@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install clean
+.PHONY: demo test lint install image clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,5 +33,14 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -m "not gpu" -n 2 --dist loadgroup --durations=20
 
+# The image a Ray cluster runs (cluster/Dockerfile, cluster/README.md): Ray's image with the package's wheel.
+# Push it where the cluster pulls from: docker push $(IMAGE). For GPU nodes, Ray's GPU image and a CUDA torch:
+# make image IMAGE=...:0.1.0-gpu RAY_IMAGE=rayproject/ray:2.61.0-py311-gpu TORCH_INDEX=https://download.pytorch.org/whl/cu128
+IMAGE ?= ghcr.io/your-org/distributed-irl:0.1.0
+RAY_IMAGE ?= rayproject/ray:2.61.0-py311
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+image:
+	docker build -f cluster/Dockerfile --build-arg RAY_IMAGE=$(RAY_IMAGE) --build-arg TORCH_INDEX=$(TORCH_INDEX) -t $(IMAGE) .
+
 clean:
-	rm -rf $(VENV) data/cache runs reports reproduce .pytest_cache
+	rm -rf $(VENV) data/cache runs reports reproduce .pytest_cache build dist

@@ -1,7 +1,9 @@
-# Ray cluster launcher config for machines you already have (on-premise "local" provider).
-# Start it with `ray up cluster/ray-cluster.yaml`, then submit training as in cluster/README.md.
-# For a cloud provider, replace `provider` and `available_node_types` with the provider's section;
-# the setup and start commands stay the same.
+# Ray cluster launcher config for machines you already have (on-premise "local" provider), each with Docker.
+# Every node runs cluster/Dockerfile's image (the package installed from its wheel, with the pinned Ray):
+# build and push it first (`make image IMAGE=... && docker push ...`, cluster/README.md), with your registry
+# in its name here. Start the cluster with `ray up cluster/ray-cluster.yaml`, then submit training as in
+# cluster/README.md. For a cloud provider, replace `provider` and `available_node_types` with the provider's
+# section; the docker and start commands stay the same.
 cluster_name: distributed-irl
 
 provider:
@@ -15,12 +17,12 @@ auth:
 min_workers: 1
 max_workers: 1
 
-# Every node gets the package from the synced project folder, with the pinned versions.
-file_mounts:
-  /home/ubuntu/distributed_irl: .
-rsync_exclude: [".venv", "data/cache", "runs", "reports", ".git"]
-setup_commands:
-  - cd /home/ubuntu/distributed_irl && python3 -m pip install -c constraints.txt -e .
+docker:
+  image: ghcr.io/your-org/distributed-irl:0.1.0
+  container_name: distributed-irl
+  pull_before_run: true
+  # GPU nodes: the GPU image (cluster/README.md) as worker_image, and worker_run_options: ["--gpus all"].
+  run_options: ["--ulimit nofile=65536:65536"]
 
 head_start_ray_commands:
   - ray stop

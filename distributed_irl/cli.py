@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from distributed_irl.config import ConfigError, ExperimentConfig, LimitReached, load_config
+from distributed_irl.config import DEVICE, ConfigError, ExperimentConfig, LimitReached, load_config
 from distributed_irl.data.vsp import VspFormatError
 from distributed_irl.registry import CROWDS
 
@@ -321,6 +321,12 @@ def _roi(text: str) -> tuple[float, ...]:
     return box
 
 
+def _device(text: str) -> str:
+    if DEVICE.fullmatch(text) is None:
+        raise argparse.ArgumentTypeError(f"expected auto, cpu, cuda or cuda:N, got {text!r}")
+    return text
+
+
 def _worker_counts(text: str) -> list[int]:
     try:
         counts = [int(part) for part in text.split(",")]
@@ -391,7 +397,7 @@ def cmd_bench_env(args: argparse.Namespace) -> None:
 def cmd_bench_learner(args: argparse.Namespace) -> None:
     from distributed_irl.runtime.bench.speed import bench_learner
 
-    result = bench_learner(_config(args), seconds=args.seconds)
+    result = bench_learner(_config(args), seconds=args.seconds, device=args.device)
     _print_bench(result, args.json, _key_values)
 
 
@@ -438,13 +444,21 @@ def cmd_export(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    if args.resume is not None:
-        if args.config is not None or args.overrides:
-            raise CommandError("--resume continues a run with its own config.yaml; drop --config and overrides")
-        cfg = None
+    from distributed_irl.runtime.serial import RESUME_KEYS, resumed_config
+
+    resume = Path(args.resume) if args.resume else None
+    if resume is not None:
+        others = [item for item in args.overrides if item.partition("=")[0].strip() not in RESUME_KEYS]
+        if args.config is not None or others:
+            raise CommandError(
+                "--resume continues a run with its own config.yaml; drop --config and overrides "
+                f"(only {', '.join(RESUME_KEYS)} may change, to resume on other hardware)"
+            )
+        resumed_config(resume)  # "not a run directory" where it has no config.yaml
+        # The run's own config on other devices, the overrides checked (and blamed) before anything starts.
+        cfg = load_config(resume / "config.yaml", args.overrides) if args.overrides else None
     else:
         cfg = _config(args)
-    resume = Path(args.resume) if args.resume else None
     if args.mode == "serial":
         from distributed_irl.runtime.serial import train_serial
 
@@ -714,7 +728,13 @@ def _add_train(commands: _Commands) -> None:
         help="local: every actor in its own process on a local Ray (default); cluster: join a running Ray "
         "cluster (what `ray job submit` runs); serial: the single-process reference",
     )
-    train.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run directory to its budget")
+    train.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue a run directory to its budget (overrides: only sac.device= and irl.device=, to resume on "
+        "other hardware)",
+    )
     _finish(train, cmd_train, "print the final metrics as JSON (no progress bar)")
 
 
@@ -789,8 +809,16 @@ def _add_bench(commands: _Commands) -> None:
     bench_env.add_argument("--num-envs", type=_POSITIVE_INT, default=64, help="vector size (default 64)")
     bench_env.add_argument("--seconds", type=_SECONDS, default=3.0, help="time per measurement")
     _finish(bench_env, cmd_bench_env)
-    bench_learner = bench.add_parser("learner", help="SAC and reward updates per second on one core (paper sizes)")
+    bench_learner = bench.add_parser(
+        "learner", help="SAC and reward updates per second on one core or a GPU (paper sizes)"
+    )
     bench_learner.add_argument("--seconds", type=_SECONDS, default=5.0, help="time per measurement")
+    bench_learner.add_argument(
+        "--device",
+        type=_device,
+        default=None,
+        help="cpu, cuda or cuda:N (default: sac.device); on a GPU each precision eager, compiled and as CUDA graphs",
+    )
     _finish(bench_learner, cmd_bench_learner)
     bench_faults = bench.add_parser(
         "faults", help="local-mode trainings under SIGKILLs of each actor and of the driver: recovery and cost"

@@ -3,12 +3,19 @@
 Every section is a frozen dataclass whose fields document themselves. `load_config` rejects
 unknown keys, wrong types and out-of-range values with a `ConfigError` naming the key and the
 file. Nothing here imports ray or torch.
+
+The package ships the clone's `configs/` and `data/ucy/` under the same names (`shipped`), so a relative path
+under either folder that the working directory lacks is read from the installed package: `--config
+configs/quickstart.yaml` (or the built-in name `quickstart`) and the default `data.ucy_dir` work from a wheel
+installed anywhere.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
+import os
 import re
 import types
 import typing
@@ -36,6 +43,66 @@ def _check(condition: bool, key: str, message: str) -> None:
 
 def _check_registered(registry: Registry, name: str) -> None:
     _check(name in registry, registry.key, f"must be one of {list(registry.names())}, got {name!r}")
+
+
+DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?")
+"""The devices a learner may be placed on (`sac.device`, `irl.device`)."""
+
+
+def _check_device(device: str, key: str) -> None:
+    _check(DEVICE.fullmatch(device) is not None, key, f"must be auto, cpu, cuda or cuda:N, got {device!r}")
+
+
+# --------------------------------------------------------------------------- files the package ships
+
+SHIPPED_FOLDERS = ("configs", "data/ucy")
+"""The clone's folders the package holds under the same relative names (the wheel's package data)."""
+
+
+def shipped(relative: str | Path) -> Path | None:
+    """The package's own copy of `relative`, a relative path under one of `SHIPPED_FOLDERS` as the clone names it
+    (`configs/quickstart.yaml`, `data/ucy`), or None where it ships no such file or folder."""
+    path = Path(relative)
+    if path.is_absolute() or not any(path.is_relative_to(folder) for folder in SHIPPED_FOLDERS):
+        return None
+    copy = Path(str(importlib.resources.files("distributed_irl").joinpath(*path.parts)))
+    return copy if copy.exists() else None
+
+
+def here_or_shipped(relative: str | Path) -> Path:
+    """`relative` where the working directory has it (a clone, or a folder of the user's own), else the package's
+    copy where it ships one, else `relative` unchanged (whose reader then names it)."""
+    path = Path(relative)
+    return path if path.exists() else (shipped(path) or path)
+
+
+def builtin_configs(folder: str = "configs") -> list[str]:
+    """The names of the configs the package ships in `folder` (configs, or configs/sweeps for sweep files)."""
+    root = shipped(folder)
+    return sorted(path.stem for path in root.glob("*.yaml")) if root is not None else []
+
+
+def builtin_config(name: str, folder: str = "configs") -> Path | None:
+    """The shipped `folder/name.yaml` of a built-in config's name (a plain name, no suffix), or None."""
+    if not re.fullmatch(r"[\w-]+", name):
+        return None
+    return shipped(f"{folder}/{name}.yaml")
+
+
+def config_path(name: str | Path, folder: str = "configs") -> Path:
+    """The file `--config` names: a path that exists; else the package's copy of a path under configs/ as the
+    clone names it (configs/quickstart.yaml); else a built-in config's name (quickstart: configs/quickstart.yaml;
+    a sweep file's, with `folder` configs/sweeps). A ConfigError listing the built-in names where none is found."""
+    path = Path(name)
+    found = path if path.exists() else shipped(path) or builtin_config(str(name), folder)
+    if found is None:
+        raise ConfigError(f"{name}: no such file, nor a built-in config ({', '.join(builtin_configs(folder))})")
+    return found
+
+
+def user_cache_dir() -> Path:
+    """The per-user cache folder: $XDG_CACHE_HOME/distributed-irl, by default ~/.cache/distributed-irl."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "distributed-irl"
 
 
 @dataclass(frozen=True)
@@ -133,9 +200,12 @@ class DataConfig:
     """Where the UCY files are, how scenes are built and where the processed cache lives."""
 
     ucy_dir: str = "data/ucy"
-    """Folder with the raw UCY files (relative paths are taken from the working directory)."""
-    cache_dir: str = "data/cache"
-    """Folder for the Parquet caches of processed scenes and expert demonstrations."""
+    """Folder with the raw UCY files. A relative path is taken from the working directory; data/ucy, where the
+    working directory has none (outside a clone), is the copy the package ships."""
+    cache_dir: str = ""
+    """Folder for the Parquet caches of processed scenes and expert demonstrations. Empty: data/cache where the
+    working directory holds data/ucy (a clone), else the per-user cache folder ($XDG_CACHE_HOME/distributed-irl,
+    by default ~/.cache/distributed-irl)."""
     fps: float = 25.0
     """Video frame rate of the annotations; tracks are densified to every frame."""
     cleaning: CleaningConfig = field(default_factory=CleaningConfig)
@@ -146,6 +216,11 @@ class DataConfig:
     """Where `distributed-irl data import` registers scenes: one folder per scene, with its scene.yaml."""
 
     def __post_init__(self) -> None:
+        # Resolved once, here: the run's config.yaml and every Ray actor get the folders the driver chose.
+        object.__setattr__(self, "ucy_dir", str(here_or_shipped(self.ucy_dir)))
+        if not self.cache_dir:
+            default = Path("data/cache") if Path("data/ucy").is_dir() else user_cache_dir()
+            object.__setattr__(self, "cache_dir", str(default))
         # The configured scenes win over imported ones of the same name.
         object.__setattr__(self, "scenes", {**imported_scenes(self.imported_dir), **self.scenes})
         _check(self.fps > 0, "data.fps", "must be > 0")
@@ -371,6 +446,16 @@ class SACConfig:
     with an AdamW of their own (`sac.lr`, `sac.weight_decay`) that is dropped afterwards: a warm start that
     changes only the policy's initial weights. Any objective; the demonstrations are then read even by one
     that learns no reward. 0: off (the policy starts from its random initialisation)."""
+    device: str = "cpu"
+    """Where the SAC learner's networks and updates run: cpu; cuda (serial mode: the first GPU; a Ray run: the GPU
+    Ray gives the learner actor, which asks for `runtime.sac_gpus` of one); cuda:N (serial mode's GPU N); auto
+    (cuda where there is a GPU: in serial mode one torch sees, in a Ray run one the cluster has; else cpu). The
+    rollout workers always act with a CPU copy of the policy; a checkpoint loads on any device."""
+    compile: Literal["none", "default", "reduce-overhead"] = "none"
+    """torch.compile of the update's losses (forward and backward), in torch's mode names: none (eager), default
+    (Inductor's fused kernels) or reduce-overhead (the same, replayed as CUDA graphs on a GPU; on a CPU, default).
+    Pays on a GPU, where eager PyTorch launches a kernel per operation (`bench learner --device cuda` measures
+    each); the first update compiles, for seconds to a minute."""
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "sac.hidden_sizes", "needs positive sizes")
@@ -384,6 +469,7 @@ class SACConfig:
         _check(self.initial_alpha > 0, "sac.initial_alpha", "must be > 0")
         _check(self.log_std_min < self.log_std_max, "sac.log_std_min", "must be below log_std_max")
         _check(self.init_from_bc >= 0, "sac.init_from_bc", "must be >= 0")
+        _check_device(self.device, "sac.device")
 
 
 @dataclass(frozen=True)
@@ -454,10 +540,15 @@ class IRLConfig:
     """Spectral normalisation of every linear layer of the reward net (Miyato et al. 2018; one power iteration
     per training forward pass): each layer's largest singular value is 1, and ReLU and tanh are 1-Lipschitz,
     so |R(x) - R(y)| <= ||x - y||."""
+    device: str = "cpu"
+    """Where the reward learner's net, its updates and its copy of the policy run: auto, cpu, cuda or cuda:N, as
+    `sac.device` (a Ray run's reward learner asks for `runtime.reward_gpus` of a GPU). The SAC learner relabels
+    its batches with its own CPU copy of the reward net, on a thread beside its update."""
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "irl.hidden_sizes", "needs positive sizes")
         _check(self.grad_penalty >= 0, "irl.grad_penalty", "must be >= 0")
+        _check_device(self.device, "irl.device")
         _check(self.grad_penalty_target >= 0, "irl.grad_penalty_target", "must be >= 0")
         _check(self.lr > 0, "irl.lr", "must be > 0")
         _check(0 < self.lr_decay <= 1, "irl.lr_decay", "must be in (0, 1]")
@@ -558,6 +649,11 @@ class RuntimeConfig:
     """CPUs the SAC learner reserves."""
     reward_cpus: float = 0.5
     """CPUs the reward learner reserves."""
+    sac_gpus: float = 0.5
+    """The share of a GPU the SAC learner asks Ray for when `sac.device` places it on one (a fraction: the learners
+    share a GPU; 1: a GPU of its own)."""
+    reward_gpus: float = 0.5
+    """The share of a GPU the reward learner asks Ray for when `irl.device` places it on one."""
     pin_sac_learner: bool = True
     """Local mode: keep the first int(sac_cpus) cores for the SAC learner's update thread and every other process
     of the run off them (when the machine has a core to spare and the run starts its own Ray). Set false when
@@ -580,6 +676,8 @@ class RuntimeConfig:
         _check(self.num_cpus is None or self.num_cpus >= 1, "runtime.num_cpus", "must be >= 1")
         for name in ("worker_cpus", "sac_cpus", "reward_cpus"):
             _check(getattr(self, name) >= 0, f"runtime.{name}", "must be >= 0")
+        for name in ("sac_gpus", "reward_gpus"):  # a learner computes on one device
+            _check(0 < getattr(self, name) <= 1, f"runtime.{name}", "must be in (0, 1]")
         _check(self.max_worker_restarts >= 0, "runtime.max_worker_restarts", "must be >= 0")
         _check(
             self.max_worker_deaths_per_hour is None or self.max_worker_deaths_per_hour >= 0,
@@ -831,10 +929,14 @@ def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}: the top level must be a mapping")
     sources = dict.fromkeys(_leaf_keys({k: v for k, v in tree.items() if k != "defaults"}), str(path))
-    # `defaults: other.yaml` lets a preset extend another file (paths relative to this one).
+    # `defaults: other.yaml` lets a preset extend another file (paths relative to this one), or a built-in config
+    # by its name (`defaults: quickstart`), so that a config of the user's own extends the shipped ones anywhere.
     parent = tree.pop("defaults", None)
     if parent is not None:
-        parent_tree, parent_sources = _read_yaml(path.parent / str(parent), (*chain, path.resolve()))
+        parent_path = path.parent / str(parent)
+        if not parent_path.exists():
+            parent_path = builtin_config(str(parent), "configs") or parent_path
+        parent_tree, parent_sources = _read_yaml(parent_path, (*chain, path.resolve()))
         tree = _merge(parent_tree, tree)
         sources = {**parent_sources, **sources}
     return tree, sources
@@ -854,7 +956,8 @@ def _blame(message: str, sources: dict[str, str], default: str) -> str:
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> ExperimentConfig:
-    """Load an `ExperimentConfig` from a YAML file plus `key.sub=value` overrides.
+    """Load an `ExperimentConfig` from a YAML file (or a built-in config's name, `config_path`) plus
+    `key.sub=value` overrides.
 
     Values not given keep the dataclass defaults. Raises ConfigError naming the key and the file
     (or the override) that set it.
@@ -862,7 +965,8 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     tree: dict[str, Any] = {}
     sources: dict[str, str] = {}
     if path is not None:
-        tree, sources = _read_yaml(Path(path))
+        path = config_path(path)
+        tree, sources = _read_yaml(path)
     tree = _merge(config_to_dict(ExperimentConfig()), tree)
     for item in overrides:
         dotted, sep, raw = item.partition("=")

@@ -222,7 +222,9 @@ def _load_state(path: Path) -> dict[str, Any]:
     if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; anything else is cut short or foreign
         raise ValueError(f"{path}: not a readable checkpoint (not a torch archive: empty, truncated or foreign)")
     try:
-        state = torch.load(path, weights_only=True)
+        # On the CPU whatever device wrote it (learners save CPU copies; older or foreign GPU tensors land here
+        # too): each learner moves its part onto its own device as it loads it.
+        state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         if "Unsupported global" in str(exc):  # weights_only=True refused an object that is not plain data
             raise ValueError(f"{path}: refused: not a plain weights file (loaded with weights_only=True)") from None

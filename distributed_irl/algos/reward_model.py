@@ -13,19 +13,20 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from distributed_irl.algos.device import cpu_copy, resolve_device, to_device
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.reward import RewardNet, ShapedRewardNet
 from distributed_irl.types import EpisodeBatch
 
 
-def absorbing_states(obs_dim: int) -> torch.Tensor:
+def absorbing_states(obs_dim: int, device: torch.device | str = "cpu") -> torch.Tensor:
     """(2, F) the absorbing states (Kostrikov et al. 2019, DAC) that follow a goal (all-zero features) and a
-    collision that ended the episode (all ones; env.end_on_collision).
+    collision that ended the episode (all ones; env.end_on_collision), on `device`.
 
     Every real risk-feature vector has exactly one 1 in each one-hot block, so neither vector is a state
     the env can produce, and they need no extra input dimension.
     """
-    return torch.stack([torch.zeros(obs_dim), torch.ones(obs_dim)])
+    return torch.stack([torch.zeros(obs_dim, device=device), torch.ones(obs_dim, device=device)])
 
 
 def relabel_rewards(
@@ -141,9 +142,11 @@ def gradient_penalty(
     """
     num_expert, num_agent = len(expert[0]), len(agent[0])
     pairs = min(GRAD_PENALTY_PAIRS, num_expert, num_agent)
-    expert_index = torch.randperm(num_expert, generator=generator)[:pairs]
-    agent_index = torch.randperm(num_agent, generator=generator)[:pairs]
-    eps = torch.rand(pairs, 1, generator=generator)
+    # Drawn by the generator where it lives (the CPU), so a seed draws the same pairs on every device.
+    device = expert[0].device
+    expert_index = torch.randperm(num_expert, generator=generator)[:pairs].to(device)
+    agent_index = torch.randperm(num_agent, generator=generator)[:pairs].to(device)
+    eps = torch.rand(pairs, 1, generator=generator).to(device)
     mixed = [(eps * e[expert_index] + (1 - eps) * a[agent_index]).requires_grad_(True) for e, a in zip(expert, agent)]
     grads = torch.autograd.grad(reward(*mixed).sum(), mixed, create_graph=True)
     norm = torch.cat(grads, dim=1).norm(dim=1)
@@ -151,7 +154,7 @@ def gradient_penalty(
 
 
 def discount_weights(step: torch.Tensor, gamma: float) -> torch.Tensor:
-    return torch.pow(torch.as_tensor(gamma, dtype=torch.float32), step.to(torch.float32))
+    return torch.pow(torch.as_tensor(gamma, dtype=torch.float32, device=step.device), step.to(torch.float32))
 
 
 def feature_rmse(expert_obs: torch.Tensor, agent_obs: torch.Tensor) -> float:
@@ -159,37 +162,45 @@ def feature_rmse(expert_obs: torch.Tensor, agent_obs: torch.Tensor) -> float:
     return float(torch.sqrt(torch.mean((expert_obs.mean(dim=0) - agent_obs.mean(dim=0)) ** 2)))
 
 
-def episodes_to_tensors(batch: EpisodeBatch) -> EpisodeBatch:
-    """numpy EpisodeBatch -> torch (float32 obs/actions, int64 indices).
+def episodes_to_tensors(batch: EpisodeBatch, device: torch.device | str = "cpu") -> EpisodeBatch:
+    """numpy EpisodeBatch -> torch (float32 obs/actions, int64 indices) on `device` (`model.device` for a model).
 
     Copies: arrays that come out of Ray's object store are read-only, which torch cannot share.
     """
+    target = torch.device(device)
+
+    def tensor(values: Any, dtype: torch.dtype) -> torch.Tensor:
+        return to_device(torch.tensor(np.asarray(values), dtype=dtype), target)
+
     return EpisodeBatch(
-        obs=torch.tensor(np.asarray(batch.obs), dtype=torch.float32),
-        action=torch.tensor(np.asarray(batch.action), dtype=torch.float32),
-        step=torch.tensor(np.asarray(batch.step), dtype=torch.int64),
-        episode=torch.tensor(np.asarray(batch.episode), dtype=torch.int64),
+        obs=tensor(batch.obs, torch.float32),
+        action=tensor(batch.action, torch.float32),
+        step=tensor(batch.step, torch.int64),
+        episode=tensor(batch.episode, torch.int64),
         num_episodes=int(batch.num_episodes),
-        behaviour_log_prob=torch.tensor(np.asarray(batch.behaviour_log_prob), dtype=torch.float32),
-        terminated=torch.tensor(np.asarray(batch.terminated), dtype=torch.bool),
-        collided=torch.tensor(np.asarray(batch.collided), dtype=torch.bool),
+        behaviour_log_prob=tensor(batch.behaviour_log_prob, torch.float32),
+        terminated=tensor(batch.terminated, torch.bool),
+        collided=tensor(batch.collided, torch.bool),
     )
 
 
 class RewardModel:
     """The reward net (the state-only R_theta unless the objective builds another), AdamW and ExponentialLR
-    (stepped after every update), and the generator of the gradient penalty's draws (`penalty_rng`)."""
+    (stepped after every update), and the generator of the gradient penalty's draws (`penalty_rng`, on the CPU).
+
+    The net lives on `device` (`irl.device`), initialised on the CPU first, so a seed gives the same weights on
+    every device; its state is saved on the CPU."""
 
     def __init__(
         self, obs_dim: int, cfg: IRLConfig, seed: int, build_net: Callable[[int], torch.nn.Module] | None = None
     ) -> None:
         """`build_net(obs_dim)` makes the net (the objective's `reward_net`; default `RewardNet.from_config`)."""
         self.cfg = cfg
-        with torch.random.fork_rng():
+        self.device = resolve_device(cfg.device, "irl.device")
+        with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.net: torch.nn.Module = (
-                build_net(obs_dim) if build_net is not None else RewardNet.from_config(obs_dim, cfg)
-            )
+            net = build_net(obs_dim) if build_net is not None else RewardNet.from_config(obs_dim, cfg)
+        self.net: torch.nn.Module = net.to(self.device)
         # Its own stream, apart from the net's initialisation: a seed derived from the model's.
         penalty_seed = int(np.random.SeedSequence([seed, 1]).generate_state(1, np.uint64)[0])
         self.penalty_rng = torch.Generator().manual_seed(penalty_seed)
@@ -215,14 +226,15 @@ class RewardModel:
         Returns the expert rewards, the agent rewards, the distinct states and each agent step's state index.
         """
         states, inverse = unique_rows(np.concatenate([np.asarray(expert.obs), np.asarray(agent.obs)]))
-        states_t = torch.as_tensor(states)
+        states_t = to_device(torch.as_tensor(states), self.device)
         rewards = self.net(states_t)
-        index = torch.as_tensor(inverse)
+        index = to_device(torch.as_tensor(inverse), self.device)
         split = len(expert.obs)
         return rewards[index[:split]], rewards[index[split:]], states_t, index[split:]
 
     def state_dict(self) -> dict[str, Any]:
-        """Net, optimiser, scheduler, updates, and with `irl.grad_penalty` on (its only user) `penalty_rng`'s state."""
+        """Net, optimiser, scheduler, updates, and with `irl.grad_penalty` on (its only user) `penalty_rng`'s state;
+        copied to the CPU."""
         state = {
             "net": self.net.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -231,7 +243,7 @@ class RewardModel:
         }
         if self.cfg.grad_penalty > 0:
             state["penalty_rng"] = self.penalty_rng.get_state()
-        return state
+        return cpu_copy(state)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores `state_dict`'s output; a state without `penalty_rng` (the penalty off) keeps the seeded one."""

@@ -9,12 +9,18 @@ The actor step differentiates through the critic with the critic's parameters fr
 (`requires_grad_(False)` for the duration of the actor backward), so no gradient is computed for,
 or accumulated into, the critic; only the actor optimiser steps. Rewards come in the batch: the
 caller relabels them (ReplayIRL) before `update`.
+
+On a GPU (`sac.device`) the update runs as PyTorch users run it there: the batch is copied from pinned memory
+without blocking, the policy noise is drawn before the losses, the losses' forward and backward can be compiled
+(`sac.compile`, also as CUDA graphs) and the metrics come back in one device-to-host copy per update. The state
+it saves is on the CPU, so a GPU run's checkpoint loads anywhere.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import hashlib
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,6 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from distributed_irl.algos.device import cpu_copy, resolve_device, to_device
 from distributed_irl.config import SACConfig
 from distributed_irl.nets.critic import TwinQ
 from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
@@ -45,7 +52,8 @@ def to_tensor_batch(batch: TransitionBatch, device: torch.device | str = "cpu") 
         device: where the tensors go.
 
     Returns:
-        A TransitionBatch of tensors; numpy inputs of the right dtype on CPU share memory.
+        A TransitionBatch of tensors; numpy inputs of the right dtype on CPU share memory, and on a GPU they are
+        copied from pinned memory without blocking (`device.to_device`).
     """
     dtypes = {
         **dict.fromkeys(_FLOAT_FIELDS, torch.float32),
@@ -58,9 +66,26 @@ def to_tensor_batch(batch: TransitionBatch, device: torch.device | str = "cpu") 
             return None
         if isinstance(value, np.ndarray) and not value.flags.writeable:
             value = np.array(value)  # torch cannot share read-only memory (Ray's object store hands those out)
-        return torch.as_tensor(value, dtype=dtypes[name], device=device)
+        return to_device(torch.as_tensor(value, dtype=dtypes[name]), target)
 
+    target = torch.device(device)
     return TransitionBatch(**{name: convert(name, value) for name, value in batch._asdict().items()})
+
+
+def policy_noise(policy: TanhGaussianPolicy, obs: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """(B, A) standard normal eps for `policy.sample` at `obs`, from `generator` (on obs's device)."""
+    return torch.randn((len(obs), policy.action_dim), generator=generator, dtype=torch.float32, device=obs.device)
+
+
+def _td_target(
+    q_target: TwinQ, policy: TanhGaussianPolicy, batch: TransitionBatch, gamma: float, alpha: Any, noise: torch.Tensor
+) -> torch.Tensor:
+    """`td_target` with its next-action noise given."""
+    with torch.no_grad():
+        next_action, next_log_prob = policy.sample(batch.next_obs, noise=noise)
+        q1, q2 = q_target(batch.next_obs, next_action)
+        soft_value = torch.minimum(q1, q2) - alpha * next_log_prob
+        return batch.reward + gamma * (~batch.terminated).to(soft_value.dtype) * soft_value
 
 
 def td_target(
@@ -87,11 +112,24 @@ def td_target(
     Returns:
         (B,) float32 targets.
     """
-    with torch.no_grad():
-        next_action, next_log_prob = policy.sample(batch.next_obs, generator)
-        q1, q2 = q_target(batch.next_obs, next_action)
-        soft_value = torch.minimum(q1, q2) - alpha * next_log_prob
-        return batch.reward + gamma * (~batch.terminated).to(soft_value.dtype) * soft_value
+    return _td_target(q_target, policy, batch, gamma, alpha, policy_noise(policy, batch.next_obs, generator))
+
+
+def critic_terms(
+    q: TwinQ,
+    q_target: TwinQ,
+    policy: TanhGaussianPolicy,
+    batch: TransitionBatch,
+    gamma: float,
+    alpha: Any,
+    noise: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`critic_loss` as tensors, with the next-action noise given (what `SAC.update` runs, compiled or not): the
+    loss and (Q_1 mean, Q_2 mean, target mean), stacked, detached."""
+    target = _td_target(q_target, policy, batch, gamma, alpha, noise)
+    q1, q2 = q(batch.obs, batch.action)
+    loss = 0.5 * ((q1 - target).square().mean() + (q2 - target).square().mean())
+    return loss, torch.stack([q1.mean(), q2.mean(), target.mean()]).detach()
 
 
 def critic_loss(
@@ -120,15 +158,23 @@ def critic_loss(
         loss: scalar tensor.
         metrics: critic_loss, q_mean (mean of Q_1 and Q_2 on the batch actions), q_target_mean.
     """
-    target = td_target(q_target, policy, batch, gamma, alpha, generator)
-    q1, q2 = q(batch.obs, batch.action)
-    loss = 0.5 * ((q1 - target).square().mean() + (q2 - target).square().mean())
-    metrics = {
-        "critic_loss": loss.item(),
-        "q_mean": 0.5 * (q1.mean().item() + q2.mean().item()),
-        "q_target_mean": target.mean().item(),
-    }
-    return loss, metrics
+    noise = policy_noise(policy, batch.next_obs, generator)
+    loss, stats = critic_terms(q, q_target, policy, batch, gamma, alpha, noise)
+    return loss, _critic_metrics(loss.item(), *stats.tolist())
+
+
+def _critic_metrics(loss: float, q1_mean: float, q2_mean: float, target_mean: float) -> dict[str, float]:
+    return {"critic_loss": loss, "q_mean": 0.5 * (q1_mean + q2_mean), "q_target_mean": target_mean}
+
+
+def actor_terms(
+    policy: TanhGaussianPolicy, q: TwinQ, batch: TransitionBatch, alpha: Any, noise: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`actor_loss` as tensors, with the action noise given (what `SAC.update` runs, compiled or not): the loss and
+    log pi(a|s) of the sampled actions (with gradient; detach it for `alpha_loss`)."""
+    action, log_prob = policy.sample(batch.obs, noise=noise)
+    q1, q2 = q(batch.obs, action)
+    return (alpha * log_prob - torch.minimum(q1, q2)).mean(), log_prob
 
 
 def actor_loss(
@@ -155,12 +201,12 @@ def actor_loss(
         log_prob: (B,) float32 log pi(a|s) of the sampled actions, detached, for `alpha_loss`.
         metrics: actor_loss, log_prob_mean, entropy (= -log_prob_mean, a one-sample estimate).
     """
-    action, log_prob = policy.sample(batch.obs, generator)
-    q1, q2 = q(batch.obs, action)
-    loss = (alpha * log_prob - torch.minimum(q1, q2)).mean()
-    log_prob_mean = log_prob.mean().item()
-    metrics = {"actor_loss": loss.item(), "log_prob_mean": log_prob_mean, "entropy": -log_prob_mean}
-    return loss, log_prob.detach(), metrics
+    loss, log_prob = actor_terms(policy, q, batch, alpha, policy_noise(policy, batch.obs, generator))
+    return loss, log_prob.detach(), _actor_metrics(loss.item(), log_prob.mean().item())
+
+
+def _actor_metrics(loss: float, log_prob_mean: float) -> dict[str, float]:
+    return {"actor_loss": loss, "log_prob_mean": log_prob_mean, "entropy": -log_prob_mean}
 
 
 def alpha_loss(
@@ -180,8 +226,13 @@ def alpha_loss(
         loss: scalar tensor (gradient only into log_alpha).
         metrics: alpha_loss.
     """
-    loss = -(log_alpha * (log_prob + target_entropy).detach()).mean()
+    loss = alpha_terms(log_alpha, log_prob, target_entropy)
     return loss, {"alpha_loss": loss.item()}
+
+
+def alpha_terms(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """`alpha_loss`'s loss alone."""
+    return -(log_alpha * (log_prob + target_entropy).detach()).mean()
 
 
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
@@ -231,7 +282,9 @@ class SAC:
     decay) on log alpha; all fused (one kernel per step). Each has an ExponentialLR(lr_decay) stepped
     after every update. With `cfg.precision` bf16 the losses' forward passes run under bf16 autocast;
     parameters, gradients and optimiser state stay float32. The target critic is a deep copy of the
-    critic with requires_grad False.
+    critic with requires_grad False. With `cfg.compile` the losses (`critic_terms`, `actor_terms`) run
+    through torch.compile. The networks are initialised on the CPU and then moved, so a seed gives the
+    same initial weights on every device.
 
     Args:
         obs_dim: observation features F.
@@ -239,14 +292,14 @@ class SAC:
         cfg: SAC hyperparameters.
         seed: seeds network initialisation and the learner's own noise generator (the global
             torch RNG is left untouched).
-        device: where the networks live.
+        device: where the networks live; None: `cfg.device` (`device.resolve_device`).
     """
 
     def __init__(
-        self, obs_dim: int, action_dim: int, cfg: SACConfig, seed: int, device: torch.device | str = "cpu"
+        self, obs_dim: int, action_dim: int, cfg: SACConfig, seed: int, device: torch.device | str | None = None
     ) -> None:
         self.cfg = cfg
-        self.device = torch.device(device)
+        self.device = resolve_device(cfg.device, "sac.device") if device is None else torch.device(device)
         self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
         if cfg.precision == "bf16" and self.device.type == "cpu" and cpu_has_bf16() is False:
             warnings.warn(
@@ -276,6 +329,11 @@ class SAC:
         self.q_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.q_optimizer, cfg.lr_decay)
         self.alpha_scheduler = torch.optim.lr_scheduler.ExponentialLR(self.alpha_optimizer, cfg.lr_decay)
         self.num_updates = 0
+        self._critic_terms: Any = critic_terms
+        self._actor_terms: Any = actor_terms
+        if cfg.compile != "none":  # compiled at their first call; fullgraph: a graph break would be a bug here
+            self._critic_terms = torch.compile(critic_terms, mode=cfg.compile, fullgraph=True)
+            self._actor_terms = torch.compile(actor_terms, mode=cfg.compile, fullgraph=True)
 
     def _autocast(self) -> torch.autocast:
         """bf16 autocast for the losses' forward passes when `cfg.precision` is bf16 (a no-op for fp32)."""
@@ -300,12 +358,18 @@ class SAC:
             q_target_mean, log_prob_mean, entropy, lr (the value used in this update).
         """
         batch = to_tensor_batch(batch, self.device)
-        alpha = self.alpha
         lr = self.q_optimizer.param_groups[0]["lr"]
+        if self.cfg.compile == "reduce-overhead":
+            torch.compiler.cudagraph_mark_step_begin()  # the last update's graph outputs are done with
+        # The noise of the next actions, then of the actions (the order a sample inside each loss draws them in),
+        # drawn here: the compiled losses take no generator.
+        next_noise = policy_noise(self.policy, batch.next_obs, self.generator)
+        noise = policy_noise(self.policy, batch.obs, self.generator)
+        alpha = self.log_alpha.detach().exp()  # a tensor: read back with the metrics, not on its own
 
         with self._autocast():
-            q_loss, q_metrics = critic_loss(
-                self.q, self.q_target, self.policy, batch, self.cfg.gamma, alpha, self.generator
+            q_loss, q_stats = self._critic_terms(
+                self.q, self.q_target, self.policy, batch, self.cfg.gamma, alpha, next_noise
             )
         self.q_optimizer.zero_grad(set_to_none=True)
         q_loss.backward()
@@ -313,12 +377,13 @@ class SAC:
 
         with _frozen(self.q):  # the critic only routes dQ/da to the policy
             with self._autocast():
-                pi_loss, log_prob, pi_metrics = actor_loss(self.policy, self.q, batch, alpha, self.generator)
+                pi_loss, log_prob = self._actor_terms(self.policy, self.q, batch, alpha, noise)
             self.policy_optimizer.zero_grad(set_to_none=True)
             pi_loss.backward()
         self.policy_optimizer.step()
 
-        a_loss, a_metrics = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+        log_prob = log_prob.detach()
+        a_loss = alpha_terms(self.log_alpha, log_prob, self.target_entropy)
         self.alpha_optimizer.zero_grad(set_to_none=True)
         a_loss.backward()
         self.alpha_optimizer.step()
@@ -328,7 +393,16 @@ class SAC:
         for scheduler in (self.policy_scheduler, self.q_scheduler, self.alpha_scheduler):
             scheduler.step()
         self.num_updates += 1
-        return {**q_metrics, **pi_metrics, **a_metrics, "alpha": alpha, "lr": lr}
+        # One device-to-host copy for every metric (each .item() would wait for the device on its own).
+        losses = torch.stack([q_loss.detach(), pi_loss.detach(), log_prob.mean(), a_loss.detach(), alpha])
+        q_value, pi_value, log_prob_mean, a_value, alpha_value, *q_parts = torch.cat([losses, q_stats]).tolist()
+        return {
+            **_critic_metrics(q_value, *q_parts),
+            **_actor_metrics(pi_value, log_prob_mean),
+            "alpha_loss": a_value,
+            "alpha": alpha_value,
+            "lr": lr,
+        }
 
     def _fold_into_average(self) -> None:
         """Fold the policy's weights into `policy_average`, if kept: a running mean of the first
@@ -369,9 +443,10 @@ class SAC:
         load_numpy_state_dict(self.policy, state)
 
     def state_dict(self) -> dict[str, Any]:
-        """A deep-copied snapshot of all state: nets, target critic, log alpha, optimisers, schedulers,
-        update counter and the noise generator, so a loaded learner continues bit-identically."""
-        return copy.deepcopy(
+        """A snapshot of all state, copied to the CPU (it loads on any device, and travels through Ray to a driver
+        without a GPU): nets, target critic, log alpha, optimisers, schedulers, update counter and the noise
+        generator (with its device's kind), so a loaded learner continues bit-identically on the same kind."""
+        return cpu_copy(
             {
                 "policy": self.policy.state_dict(),
                 "q": self.q.state_dict(),
@@ -386,11 +461,15 @@ class SAC:
                 "alpha_scheduler": self.alpha_scheduler.state_dict(),
                 "num_updates": self.num_updates,
                 "generator": self.generator.get_state(),
+                "generator_device": self.device.type,
             }
         )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore everything `state_dict` saved (deep-copied, so `state` is never aliased)."""
+        """Restore everything `state_dict` saved (deep-copied, so `state` is never aliased), onto this learner's device.
+
+        A state saved on another kind of device (a GPU run resumed on a CPU) continues from a noise generator
+        seeded by the saved one: the two kinds' generators keep states of different forms."""
         state = copy.deepcopy(state)
         self.policy.load_state_dict(state["policy"])
         self.q.load_state_dict(state["q"])
@@ -406,4 +485,9 @@ class SAC:
         self.q_scheduler.load_state_dict(state["q_scheduler"])
         self.alpha_scheduler.load_state_dict(state["alpha_scheduler"])
         self.num_updates = int(state["num_updates"])
-        self.generator.set_state(state["generator"].cpu())
+        generator = state["generator"].cpu()
+        if state.get("generator_device", "cpu") == self.device.type:  # checkpoints before GPUs: all CPU
+            self.generator.set_state(generator)
+        else:
+            digest = hashlib.sha256(generator.numpy().tobytes()).digest()
+            self.generator.manual_seed(int.from_bytes(digest[:8], "little") >> 1)

@@ -30,7 +30,8 @@ def _seed(sequence: np.random.SeedSequence) -> int:
 class SACLearner:
     """SAC plus a copy of the latest reward net, to relabel each batch with R_theta(s_{t+1}) (or AIRL's
     f(s_t, s_{t+1})) as the objective's `relabelling` says; with `relabelling` None (the hand-crafted
-    baseline) the env's stored rewards are used.
+    baseline) the env's stored rewards are used. SAC runs on `sac.device`; the copy of the reward net stays on
+    the CPU, where the batches arrive and where a Ray learner relabels the next batch beside the update.
 
     Given the `expert` steps, it also clones them (`bc_cfg`): `warm_start` before SAC's first update, and
     `clone_update`, the `bc` objective's update. The batches are drawn with SAC's own noise generator, so
@@ -163,7 +164,7 @@ class RewardLearner:
             self.policy = TanhGaussianPolicy(
                 obs_dim, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max
             )
-        self.policy.requires_grad_(False)
+        self.policy.requires_grad_(False).to(self.model.device)  # log pi is evaluated beside the reward net
         self.policy_version = -1
 
     @property

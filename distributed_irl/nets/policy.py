@@ -73,7 +73,9 @@ class TanhGaussianPolicy(nn.Module):
         mean, log_std = self.net(obs).chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(
+        self, obs: torch.Tensor, generator: torch.Generator | None = None, noise: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised sample a = tanh(mean + std * eps) and its log-density.
 
         Gradients flow into the policy through both outputs.
@@ -81,13 +83,17 @@ class TanhGaussianPolicy(nn.Module):
         Args:
             obs: (B, F) float32.
             generator: source of eps (on obs's device); None uses torch's global generator.
+            noise: eps itself, (B, A) float32 standard normal, drawn by the caller (the SAC update draws it
+                before its compiled losses, which take no generator); `generator` is then unused.
 
         Returns:
             action: (B, A) float32 in [-1, 1].
             log_prob: (B,) float32 log pi(a|s), summed over action dims, tanh Jacobian included.
         """
         mean, log_std = self(obs)
-        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+        eps = noise
+        if eps is None:
+            eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
         u = mean + log_std.exp() * eps
         log_prob = (-0.5 * eps.square() - log_std - _LOG_SQRT_2PI - _log_tanh_jacobian(u)).sum(-1)
         return torch.tanh(u), log_prob

@@ -47,7 +47,7 @@ class DetMEDIRL(Objective):
     def update(
         self, model: RewardModel, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
-        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        expert_t, agent_t = episodes_to_tensors(expert, model.device), episodes_to_tensors(agent, model.device)
         expert_reward, agent_reward, _, _ = model.rewards(expert, agent)
         loss, metrics = det_medirl_loss(expert_reward, expert_t, agent_reward, agent_t, self.cfg.irl.gamma)
         metrics["reward_lr"] = model.step(loss)

@@ -92,14 +92,15 @@ class ReplayAIRL(ReplayIRL):
         irl = self.cfg.irl
         net = model.net
         assert isinstance(net, ShapedRewardNet)
-        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        device = model.device
+        expert_t, agent_t = episodes_to_tensors(expert, device), episodes_to_tensors(agent, device)
         # g and h once per distinct state, the absorbing states last.
         distinct, inverse = unique_rows(np.concatenate([np.asarray(expert.obs), np.asarray(agent.obs)]))
-        states = torch.as_tensor(distinct)
-        table = torch.cat([states, absorbing_states(model.obs_dim)])
+        states = torch.as_tensor(distinct).to(device)
+        table = torch.cat([states, absorbing_states(model.obs_dim, device)])
         g, h = net.g(table), net.h(table)
-        absorbing = torch.arange(len(states), len(states) + 2)
-        index = torch.as_tensor(inverse)
+        absorbing = torch.arange(len(states), len(states) + 2, device=device)
+        index = torch.as_tensor(inverse).to(device)
         expert_index, agent_index = index[: len(expert.obs)], index[len(expert.obs) :]
         expert_next, expert_keep = transitions(expert_t, expert_index, absorbing if irl.absorbing else None)
         agent_next, agent_keep = transitions(agent_t, agent_index, absorbing if irl.absorbing else None)

@@ -49,7 +49,7 @@ def _with_absorbing(
     length = torch.bincount(batch.episode, minlength=batch.num_episodes)
     ends = length[batch.terminated]
     reward = torch.cat([reward, absorbing_reward[batch.collided[batch.terminated].long()]])
-    log_density = torch.cat([log_density, torch.zeros(len(ends))])
+    log_density = torch.cat([log_density, torch.zeros(len(ends), device=log_density.device)])
     return reward, log_density, torch.cat([batch.step, ends])
 
 
@@ -182,11 +182,11 @@ class ReplayIRL(Objective):
         self, model: RewardModel, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
         irl = self.cfg.irl
-        expert_t, agent_t = episodes_to_tensors(expert), episodes_to_tensors(agent)
+        expert_t, agent_t = episodes_to_tensors(expert, model.device), episodes_to_tensors(agent, model.device)
         expert_reward, agent_reward, states, agent_index = model.rewards(expert, agent)
         current_log_prob, density = self.replay_density(policy, states, agent_t, agent_index)
         log_expert_density = self.log_expert_density(agent_t.action.shape[1])
-        absorbing = model.net(absorbing_states(model.obs_dim)) if irl.absorbing else None
+        absorbing = model.net(absorbing_states(model.obs_dim, model.device)) if irl.absorbing else None
         loss, metrics = replay_irl_loss(
             expert_reward,
             expert_t,

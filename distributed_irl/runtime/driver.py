@@ -516,7 +516,7 @@ def train_ray(
 
     `on_log`, if given, gets every metrics line with the latest published policy weights.
     """
-    cfg, run_dir, restored = start_run(cfg, resume)  # before Ray starts: bad input fails with nothing written
+    cfg, run_dir, restored = start_run(cfg, resume, mode)  # before Ray starts: bad input fails with nothing written
     finished = finished_line(cfg, run_dir, restored)
     if finished is not None:
         return run_dir, finished

@@ -1,12 +1,14 @@
 """The Ray actors of the runtime: the shells of `distributed_irl/components/` as Ray processes.
 
 `_RolloutWorker` writes its chunks into the replay actor itself and answers with a `ChunkReceipt`;
-`_SACLearner` and `_RewardLearner` pull their batches from the replay with requests kept in flight.
+`_SACLearner` and `_RewardLearner` pull their batches from the replay with requests kept in flight, on the
+device their config key names (a GPU share Ray gave them, `placement.learner_gpus`).
 The driver (`runtime/driver.py`) creates and schedules them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections import deque
@@ -37,6 +39,18 @@ class ChunkReceipt(NamedTuple):
     """Version of the weights that chose the chunk's last actions (-1: none yet)."""
     process: str
     """Ray's id of the worker process that wrote it: another id means Ray restarted the actor."""
+
+
+def _on_given_device(cfg: ExperimentConfig, section: str) -> ExperimentConfig:
+    """`cfg` with its `section` (sac or irl) learner's auto device made definite by what Ray gave this actor: cuda
+    where it holds a GPU share (the placement asked for one: the cluster had one free), else cpu. Without a share
+    the process may still see the machine's GPUs (Ray leaves CUDA_VISIBLE_DEVICES alone then), so torch's own
+    view would be wrong."""
+    part = getattr(cfg, section)
+    if part.device != "auto":
+        return cfg
+    given = bool(ray.get_runtime_context().get_accelerator_ids().get("GPU"))
+    return dataclasses.replace(cfg, **{section: dataclasses.replace(part, device="cuda" if given else "cpu")})
 
 
 class _Located:
@@ -96,7 +110,7 @@ class _SACLearner(_Located):
         self.relabeller = ThreadPoolExecutor(1, "relabel", initializer=_pin_thread, initargs=(others,))
         install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
-        build = Builder(cfg)
+        build = Builder(_on_given_device(cfg, "sac"))
         self.learner = build.sac_learner()
         self.clones = build.schedule.policy_data == "demos"
         """The `bc` objective: the updates read the demonstrations the learner holds, not the replay."""
@@ -171,6 +185,10 @@ class _SACLearner(_Located):
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
 
+    def device(self) -> str:
+        """The device its updates run on (cpu, cuda:0: the GPU Ray gave it, as this process sees it)."""
+        return str(self.learner.sac.device)
+
     def relabel_cores(self) -> list[int] | None:
         """The cores of the thread that relabels (None where the OS does not say)."""
         return self.relabeller.submit(self.cores).result()
@@ -203,7 +221,7 @@ class _RewardLearner(_Located):
     def __init__(self, cfg: ExperimentConfig, replay: Any, plugins: dict[str, dict[str, Any]]) -> None:
         install_plugins(plugins)
         torch.set_num_threads(cfg.train.torch_threads)
-        learner = Builder(cfg).reward_learner()
+        learner = Builder(_on_given_device(cfg, "irl")).reward_learner()
         assert learner is not None
         self.learner = learner
         self.replay = replay
@@ -233,6 +251,10 @@ class _RewardLearner(_Located):
 
     def publish(self) -> Any:
         return ray.put(self.learner.weights())
+
+    def device(self) -> str:
+        """The device its updates run on."""
+        return str(self.learner.model.device)
 
     def set_policy_weights(self, weights: Weights) -> None:
         self.learner.set_policy_weights(weights)

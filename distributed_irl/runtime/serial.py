@@ -10,6 +10,7 @@ env step counted. No ray.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -17,6 +18,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from distributed_irl.algos.device import check_devices
 from distributed_irl.components.builder import Builder
 from distributed_irl.components.rollout import RolloutWorker
 from distributed_irl.config import ExperimentConfig
@@ -198,13 +200,35 @@ class Restored(NamedTuple):
     """The replay snapshot's path (None if the checkpoint has none)."""
 
 
-def start_run(cfg: ExperimentConfig, resume: Path | None) -> tuple[ExperimentConfig, Path, Restored | None]:
+RESUME_KEYS = ("sac.device", "irl.device")
+"""What a resumed run may change (`--resume RUN sac.device=cpu`): where its learners compute, not what."""
+
+
+def resumed_config(run_dir: str | Path, cfg: ExperimentConfig | None = None) -> ExperimentConfig:
+    """The config a resumed run continues with: its own config.yaml, with `cfg`'s learner devices (`RESUME_KEYS`)
+    where `cfg` is given, so that a GPU run resumes on a CPU-only host (`--resume RUN sac.device=cpu`)."""
+    own = load_run_config(run_dir)
+    if cfg is None:
+        return own
+    sac = dataclasses.replace(own.sac, device=cfg.sac.device)
+    return dataclasses.replace(own, sac=sac, irl=dataclasses.replace(own.irl, device=cfg.irl.device))
+
+
+def start_run(
+    cfg: ExperimentConfig | None, resume: Path | None, mode: str | None = None
+) -> tuple[ExperimentConfig, Path, Restored | None]:
     """Check and read everything a training needs before anything starts, then make (or reuse) its run
-    directory: the config (a resumed run's own), the checkpoint (a resume never starts over, and a damaged
-    file fails here), the runs_dir, the scene and demonstrations (whose caches the actors then only read)."""
+    directory: the config (a resumed run's own, on `cfg`'s devices where given), the learners' devices where they
+    run on this machine (`mode` serial or local; a cluster's are checked against its GPUs once joined), the
+    checkpoint (a resume never starts over, and a damaged file fails here), the runs_dir, the scene and
+    demonstrations (whose caches the actors then only read)."""
     restored = None
     if resume is not None:
-        cfg = load_run_config(resume)
+        cfg = resumed_config(resume, cfg)
+    assert cfg is not None, "a new run needs its config"
+    if mode in ("serial", "local"):
+        check_devices(cfg)
+    if resume is not None:
         folder = resume_checkpoint(resume)
         restored = Restored(folder, *load_checkpoint(folder)) if folder is not None else None
         if restored is not None:
@@ -231,12 +255,13 @@ def train_serial(
     progress: bool = True,
     on_log: Callable[[dict[str, Any], Weights], None] | None = None,
 ) -> tuple[Path, dict[str, Any]]:
-    """Train in one process; with `resume`, continue that run directory to its budget.
+    """Train in one process; with `resume`, continue that run directory to its budget (on `cfg`'s learner devices
+    where given, `resumed_config`).
 
     `on_log`, if given, gets every metrics line with the policy weights of that moment.
     Returns the run directory and the last metrics line.
     """
-    cfg, run_dir, restored = start_run(cfg, resume)
+    cfg, run_dir, restored = start_run(cfg, resume, mode="serial")
     finished = finished_line(cfg, run_dir, restored)
     if finished is not None:
         return run_dir, finished

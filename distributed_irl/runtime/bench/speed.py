@@ -10,7 +10,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -81,15 +81,34 @@ def _bench_env(cfg: ExperimentConfig, env_cfg: EnvConfig, num_envs: int, seconds
     return {"single_env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vectorised, 1)}
 
 
-def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0) -> dict[str, Any]:
+def bench_learner(cfg: ExperimentConfig, seconds: float = 5.0, device: str | None = None) -> dict[str, Any]:
     """SAC updates/s (batch `sac.batch_size`) in fp32 and bf16, against a plain PyTorch SAC update of the same
-    networks, and ReplayIRL reward updates/s (n_E + n_B real-length episodes).
+    networks, and ReplayIRL reward updates/s (n_E + n_B real-length episodes), on `device` (default `sac.device`).
 
-    One core, one torch thread, the configured (paper) network sizes. Replay episodes are stood in
-    for by expert trajectories with random actions: the cost depends only on their lengths.
+    On the CPU: one core, one torch thread, the configured (paper) network sizes. On a GPU (`_bench_learner_gpu`):
+    each precision eager, compiled and as CUDA graphs, against this project's CPU rate measured in the same call.
+    Replay episodes are stood in for by expert trajectories with random actions: the cost depends only on their
+    lengths. Both report how long the paper budget's SAC updates take at the best rate.
     """
+    from distributed_irl.algos.device import resolve_device
+
+    where = resolve_device(device or cfg.sac.device, "--device" if device else "sac.device")
+    if where.type == "cuda":
+        return _bench_learner_gpu(cfg, seconds, where)
     with one_core():
         return _bench_learner(cfg, seconds)
+
+
+def paper_sac_updates() -> int:
+    """The SAC updates of a paper-budget ReplayIRL run (configs/replayirl.yaml: 1.3e5)."""
+    from distributed_irl.config import load_config
+    from distributed_irl.objectives import make_objective
+
+    return make_objective(load_config("replayirl")).schedule().sac_updates
+
+
+def _minutes(updates: int, rate: float) -> float:
+    return round(updates / rate / 60, 1)
 
 
 def plain_sac_update(obs_dim: int, cfg: SACConfig, seed: int) -> Callable[[Any], None]:
@@ -176,9 +195,11 @@ def _demo_batch(cfg: ExperimentConfig) -> tuple[Any, Any]:
     return demos, batch
 
 
-def _rate(fn: Callable[[], Any], seconds: float) -> float:
-    """Calls of `fn` per second over `seconds`, after one warm-up call."""
-    fn()
+def _rate(fn: Callable[[], Any], seconds: float, warmup: int = 1) -> float:
+    """Calls of `fn` per second over `seconds`, after `warmup` calls (a compiled update compiles in its first, and
+    records its CUDA graphs in the next ones)."""
+    for _ in range(warmup):
+        fn()
     count, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         fn()
@@ -253,6 +274,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     from distributed_irl.objectives.replay_irl import ReplayIRL
 
     torch.set_num_threads(1)
+    cfg = on_device(cfg, "cpu")
     rng = np.random.default_rng(cfg.seed)
     demos, batch = _demo_batch(cfg)
     obs_dim = demos.features.shape[1]
@@ -263,7 +285,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     for precision in ("fp32", "bf16"):
         with warnings.catch_warnings():  # measuring bf16 where it is slow is the point
             warnings.simplefilter("ignore")
-            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision), seed=cfg.seed)
+            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision, compile="none"), seed=cfg.seed)
         sac_rates[precision] = _rate(functools.partial(sac.update, batch), seconds)
     configured = cfg.sac.precision
     flops = sac_update_flops(cfg)
@@ -275,6 +297,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
     reward_rate = _rate(lambda: objective.update(reward, expert, agent, sac.policy), seconds)
     return {
+        "device": "cpu",
         "sac_updates_per_s": round(sac_rates[configured], 2),
         "sac_precision": configured,
         "sac_fp32_updates_per_s": round(sac_rates["fp32"], 2),
@@ -291,6 +314,77 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         "sac_batch": cfg.sac.batch_size,
         "reward_episodes": cfg.irl.num_expert_episodes + cfg.irl.num_agent_episodes,
         "reward_steps_per_update": int(len(expert.obs) + len(agent.obs)),
+        "paper_budget_sac_minutes": _minutes(paper_sac_updates(), sac_rates[configured]),
+    }
+
+
+def on_device(cfg: ExperimentConfig, device: str) -> ExperimentConfig:
+    """`cfg` with both learners on `device`."""
+    sac, irl = dataclasses.replace(cfg.sac, device=device), dataclasses.replace(cfg.irl, device=device)
+    return dataclasses.replace(cfg, sac=sac, irl=irl)
+
+
+COMPILE_MODES: dict[str, Literal["none", "default", "reduce-overhead"]] = {
+    "eager": "none",
+    "compiled": "default",
+    "cudagraphs": "reduce-overhead",
+}
+"""The SAC update's variants `bench learner` times on a GPU, by their name in its keys, and their `sac.compile`."""
+
+
+def _bench_learner_gpu(cfg: ExperimentConfig, seconds: float, device: Any) -> dict[str, Any]:
+    """`bench_learner` on a GPU: the SAC update in fp32 and bf16, each eager, compiled (Inductor) and compiled as CUDA
+    graphs, fed numpy batches as the learner is (a pinned, non-blocking copy each); the plain PyTorch update on the
+    same device; reward updates on it; and this project's CPU update (fp32, eager, one core) measured here first, to
+    which `speedup_over_cpu` compares the best variant. Each update ends in its metrics' copy to the host, so the
+    rates wait for the GPU. Not pinned to one core: the compilers use them all."""
+    import torch
+
+    from distributed_irl.algos.reward_model import RewardModel
+    from distributed_irl.algos.sac import SAC, to_tensor_batch
+    from distributed_irl.objectives.replay_irl import ReplayIRL
+
+    cpu_sac = dataclasses.replace(cfg.sac, device="cpu", precision="fp32", compile="none")
+    cpu_rate = sac_update_rate(dataclasses.replace(cfg, sac=cpu_sac), seconds)
+    torch.set_num_threads(1)
+    cfg = on_device(cfg, str(device))
+    rng = np.random.default_rng(cfg.seed)
+    demos, batch = _demo_batch(cfg)
+    obs_dim = demos.features.shape[1]
+    rates: dict[str, float] = {}
+    for precision in ("fp32", "bf16"):
+        for name, mode in COMPILE_MODES.items():
+            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision, compile=mode), seed=cfg.seed)
+            rates[f"sac_{precision}_{name}_updates_per_s"] = _rate(functools.partial(sac.update, batch), seconds, 5)
+    with torch.device(device):
+        plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
+    tensor_batch = to_tensor_batch(batch, device)
+    plain_rate = _rate(lambda: plain(tensor_batch), seconds)  # its metrics' .item() wait for the GPU
+    reward = RewardModel(obs_dim, cfg.irl, seed=cfg.seed)
+    objective = ReplayIRL(cfg)
+    expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
+    agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
+    agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
+    reward_rate = _rate(lambda: objective.update(reward, expert, agent, sac.policy), seconds)
+    best = max(rates, key=rates.__getitem__)
+    configured = f"sac_{cfg.sac.precision}_{next(n for n, m in COMPILE_MODES.items() if m == cfg.sac.compile)}"
+    return {
+        "device": str(device),
+        "device_name": torch.cuda.get_device_name(device),
+        "torch": torch.__version__,
+        "cuda": torch.version.cuda,
+        "sac_updates_per_s": round(rates[f"{configured}_updates_per_s"], 2),
+        "sac_precision": cfg.sac.precision,
+        "sac_compile": cfg.sac.compile,
+        **{key: round(rate, 2) for key, rate in rates.items()},
+        "best": best.removeprefix("sac_").removesuffix("_updates_per_s"),
+        "plain_sac_updates_per_s": round(plain_rate, 2),
+        "cpu_sac_fp32_updates_per_s": round(cpu_rate, 2),
+        "speedup_over_cpu": round(rates[best] / cpu_rate, 1),
+        "reward_updates_per_s": round(reward_rate, 2),
+        "sac_batch": cfg.sac.batch_size,
+        "paper_budget_sac_minutes": _minutes(paper_sac_updates(), rates[best]),
+        "paper_budget_sac_minutes_on_cpu": _minutes(paper_sac_updates(), cpu_rate),
     }
 
 

@@ -27,7 +27,15 @@ from typing import Any
 
 import yaml
 
-from distributed_irl.config import ConfigError, ExperimentConfig, load_config, read_utf8, yaml_load
+from distributed_irl.config import (
+    ConfigError,
+    ExperimentConfig,
+    builtin_config,
+    config_path,
+    load_config,
+    read_utf8,
+    yaml_load,
+)
 from distributed_irl.objectives import make_objective
 
 DISTRIBUTIONS = ("grid", "choice", "uniform", "loguniform")
@@ -171,8 +179,9 @@ def _positive_int(path: Path, raw: dict[str, Any], key: str, default: int, secti
 
 
 def load_sweep_config(path: str | Path) -> SweepConfig:
-    """Read and validate a sweep file; every error names the file and the key."""
-    path = Path(path)
+    """Read and validate a sweep file (or a built-in sweep's name, `config.config_path`); every error names the
+    file and the key."""
+    path = config_path(path, "configs/sweeps")
     raw = _read_sweep_file(path)
     base, overrides, base_cfg = _base_config(path, raw)
     space = _space(path, raw["space"], str(base), overrides)
@@ -231,6 +240,8 @@ def _base_config(path: Path, raw: dict[str, Any]) -> tuple[Path, list[str], Expe
     """The base training config file (resolved against the sweep file's folder), the shared overrides as
     `key=value` strings, and the config they make."""
     base = (path.parent / str(raw["base"])).resolve()
+    if not base.exists():  # a built-in config by its name (`base: quickstart`) where the folder has no such file
+        base = builtin_config(str(raw["base"])) or base
     if not base.exists():
         raise _fail(path, "base", f"no such training config {base}")
     overrides_raw = raw.get("overrides") or {}

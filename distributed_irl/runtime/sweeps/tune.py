@@ -33,7 +33,7 @@ from distributed_irl.eval.metrics import seed_means
 from distributed_irl.registry import install_plugins, plugins
 from distributed_irl.runs import latest_checkpoint, load_run_config, write_text_atomic
 from distributed_irl.runtime.driver import train_ray
-from distributed_irl.runtime.placement import actor_bundles, connect
+from distributed_irl.runtime.placement import actor_bundles, connect, learner_gpus
 from distributed_irl.runtime.serial import train_serial
 from distributed_irl.runtime.sweeps.config import VALIDATION_METRICS, SweepConfig
 from distributed_irl.types import Weights
@@ -63,9 +63,11 @@ def param_space(sweep: SweepConfig) -> dict[str, Any]:
 
 
 def trial_resources(sweep: SweepConfig) -> Any:
-    """What one trial reserves: its CPUs (serial) or a placement group with a bundle per actor."""
+    """What one trial reserves: its CPUs (serial; with its learners' GPU share, up to one GPU, which both use) or
+    a placement group with a bundle per actor."""
     if sweep.trial_mode == "serial":
-        return {"cpu": sweep.trial_cpus}
+        gpus = min(1.0, sum(learner_gpus(sweep.base_cfg).values()))
+        return {"cpu": sweep.trial_cpus, **({"gpu": gpus} if gpus else {})}
     return tune.PlacementGroupFactory([{"CPU": _DRIVER_CPUS}, *actor_bundles(sweep.base_cfg)])
 
 
