@@ -143,17 +143,21 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
         clean_s = time.time() - start
 
         # 2. A rollout worker killed every `every_s` seconds, or often enough that `target` kills fit in the first
-        # half of the unfaulted run's time.
+        # third of the unfaulted run's time.
         target = periodic_kills(cfg)
-        interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.5 * clean_s / target))
+        interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.3 * clean_s / target))
         start = time.time()
         periodic = _start(config, "periodic")
         kills = 0
+        wait = interval
         while periodic.poll() is None and time.time() - start < timeout_s:
             try:
-                periodic.wait(timeout=interval)
+                periodic.wait(timeout=wait)
             except subprocess.TimeoutExpired:
-                kills += _kill_actor(ACTOR_TITLES["rollout_worker"], periodic)
+                killed = _kill_actor(ACTOR_TITLES["rollout_worker"], periodic)
+                kills += killed
+                # No worker process while Ray brings one back (or the driver replaces it): look again soon.
+                wait = interval if killed else _POLL_S
         periodic_ok = _finish(periodic, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
         periodic_s = time.time() - start
         periodic_events = _lines(runs / "periodic" / "events.jsonl")
