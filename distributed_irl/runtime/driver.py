@@ -550,9 +550,10 @@ def _train_ray(
             last = trainer.run(logger)
         finally:
             logger.close()
-        for handle in (*(w.handle for w in trainer.workers), trainer.sac, trainer.reward, trainer.replay):
-            if handle is not None:
-                ray.kill(handle, no_restart=True)
+            # Also when the run stops early (a limit, an error): its actors must not hold a Ray it did not start.
+            for handle in (*(w.handle for w in trainer.workers), trainer.sac, trainer.reward, trainer.replay):
+                if handle is not None:
+                    ray.kill(handle, no_restart=True)
     finally:
         if started:
             ray.shutdown()

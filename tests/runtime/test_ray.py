@@ -451,9 +451,16 @@ def test_a_limit_on_worker_deaths_per_hour_stops_the_run_with_one_line(
     config = tmp_path / "config.yaml"
     save_config(tiny_cfg(*SCHEDULE, "train.name=limited", "runtime.max_worker_deaths_per_hour=2"), config)
     capsys.readouterr()
+    import ray
+
     assert main(["train", "--mode", "local", "--json", "--config", str(config)]) == 1
     error = [line for line in capsys.readouterr().err.splitlines() if line.startswith("distributed-irl: error")]
     assert error == [
         "distributed-irl: error: 3 rollout worker deaths within the last hour, more than"
         " runtime.max_worker_deaths_per_hour=2"
     ]
+    # The stopped run's actors are gone from the session's Ray: its CPUs are free for the next run.
+    deadline = time.monotonic() + 60
+    while ray.available_resources().get("CPU", 0) < ray.cluster_resources()["CPU"] and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert ray.available_resources().get("CPU", 0) == ray.cluster_resources()["CPU"]
