@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Generator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -76,7 +78,22 @@ def ray_local() -> object:
             log_to_driver=False,
             runtime_env=one_thread,
         )
+    wait_for_free_cpus(ray)
     return ray
+
+
+@pytest.fixture
+def settle_ray() -> Callable[[Any], None]:
+    """`wait_for_free_cpus`, for a test that checks a run gave its CPUs back."""
+    return wait_for_free_cpus
+
+
+def wait_for_free_cpus(ray: Any, timeout_s: float = 60.0) -> None:
+    """Until every CPU of the session's Ray is free again: the actors an earlier run killed (`ray.kill` does not
+    wait) may still be holding theirs, and a test that counts free CPUs, or needs them all, would see theirs."""
+    deadline = time.monotonic() + timeout_s
+    while ray.available_resources().get("CPU", 0) < ray.cluster_resources()["CPU"] and time.monotonic() < deadline:
+        time.sleep(0.2)
 
 
 TINY_MODEL = (

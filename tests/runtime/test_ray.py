@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -443,6 +444,7 @@ def test_a_limit_on_worker_deaths_per_hour_stops_the_run_with_one_line(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
+    settle_ray: Callable[[Any], None],
 ) -> None:
     from distributed_irl.cli import main
     from distributed_irl.config import save_config
@@ -460,7 +462,5 @@ def test_a_limit_on_worker_deaths_per_hour_stops_the_run_with_one_line(
         " runtime.max_worker_deaths_per_hour=2"
     ]
     # The stopped run's actors are gone from the session's Ray: its CPUs are free for the next run.
-    deadline = time.monotonic() + 60
-    while ray.available_resources().get("CPU", 0) < ray.cluster_resources()["CPU"] and time.monotonic() < deadline:
-        time.sleep(0.5)
+    settle_ray(ray)
     assert ray.available_resources().get("CPU", 0) == ray.cluster_resources()["CPU"]
