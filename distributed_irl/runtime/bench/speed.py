@@ -266,12 +266,27 @@ def host_gemm_gflop_per_s(seconds: float = 1.0) -> float:
         torch.set_num_threads(threads)
 
 
+def _reward_update_rate(
+    cfg: ExperimentConfig, demos: Any, rng: np.random.Generator, policy: Any, seconds: float
+) -> tuple[float, int]:
+    """ReplayIRL reward updates/s on `cfg.irl.device`, on demonstration episodes (the agent's with random actions),
+    and the transitions each update reads."""
+    from distributed_irl.algos.reward_model import RewardModel
+    from distributed_irl.objectives.replay_irl import ReplayIRL
+
+    reward = RewardModel(demos.features.shape[1], cfg.irl, seed=cfg.seed)
+    objective = ReplayIRL(cfg)
+    expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
+    agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
+    agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
+    rate = _rate(lambda: objective.update(reward, expert, agent, policy), seconds)
+    return rate, int(len(expert.obs) + len(agent.obs))
+
+
 def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     import torch
 
-    from distributed_irl.algos.reward_model import RewardModel
     from distributed_irl.algos.sac import SAC, cpu_has_bf16, to_tensor_batch
-    from distributed_irl.objectives.replay_irl import ReplayIRL
 
     torch.set_num_threads(1)
     cfg = on_device(cfg, "cpu")
@@ -290,12 +305,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     configured = cfg.sac.precision
     flops = sac_update_flops(cfg)
     gemm = gemm_gflop_per_s(cfg.sac.batch_size, cfg.sac.hidden_sizes[0], seconds=min(seconds, 2.0))
-    reward = RewardModel(obs_dim, cfg.irl, seed=cfg.seed)
-    objective = ReplayIRL(cfg)
-    expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
-    agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
-    agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
-    reward_rate = _rate(lambda: objective.update(reward, expert, agent, sac.policy), seconds)
+    reward_rate, reward_steps = _reward_update_rate(cfg, demos, rng, sac.policy, seconds)
     return {
         "device": "cpu",
         "sac_updates_per_s": round(sac_rates[configured], 2),
@@ -313,7 +323,7 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
         "reward_updates_per_s": round(reward_rate, 2),
         "sac_batch": cfg.sac.batch_size,
         "reward_episodes": cfg.irl.num_expert_episodes + cfg.irl.num_agent_episodes,
-        "reward_steps_per_update": int(len(expert.obs) + len(agent.obs)),
+        "reward_steps_per_update": reward_steps,
         "paper_budget_sac_minutes": _minutes(paper_sac_updates(), sac_rates[configured]),
     }
 
@@ -340,9 +350,7 @@ def _bench_learner_gpu(cfg: ExperimentConfig, seconds: float, device: Any) -> di
     rates wait for the GPU. Not pinned to one core: the compilers use them all."""
     import torch
 
-    from distributed_irl.algos.reward_model import RewardModel
     from distributed_irl.algos.sac import SAC, to_tensor_batch
-    from distributed_irl.objectives.replay_irl import ReplayIRL
 
     cpu_sac = dataclasses.replace(cfg.sac, device="cpu", precision="fp32", compile="none")
     cpu_rate = sac_update_rate(dataclasses.replace(cfg, sac=cpu_sac), seconds)
@@ -360,12 +368,7 @@ def _bench_learner_gpu(cfg: ExperimentConfig, seconds: float, device: Any) -> di
         plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
     tensor_batch = to_tensor_batch(batch, device)
     plain_rate = _rate(lambda: plain(tensor_batch), seconds)  # its metrics' .item() wait for the GPU
-    reward = RewardModel(obs_dim, cfg.irl, seed=cfg.seed)
-    objective = ReplayIRL(cfg)
-    expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
-    agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
-    agent = agent._replace(action=rng.uniform(-0.99, 0.99, size=agent.action.shape).astype(np.float32))
-    reward_rate = _rate(lambda: objective.update(reward, expert, agent, sac.policy), seconds)
+    reward_rate, reward_steps = _reward_update_rate(cfg, demos, rng, sac.policy, seconds)
     best = max(rates, key=rates.__getitem__)
     configured = f"sac_{cfg.sac.precision}_{next(n for n, m in COMPILE_MODES.items() if m == cfg.sac.compile)}"
     return {
@@ -382,6 +385,7 @@ def _bench_learner_gpu(cfg: ExperimentConfig, seconds: float, device: Any) -> di
         "cpu_sac_fp32_updates_per_s": round(cpu_rate, 2),
         "speedup_over_cpu": round(rates[best] / cpu_rate, 1),
         "reward_updates_per_s": round(reward_rate, 2),
+        "reward_steps_per_update": reward_steps,
         "sac_batch": cfg.sac.batch_size,
         "paper_budget_sac_minutes": _minutes(paper_sac_updates(), rates[best]),
         "paper_budget_sac_minutes_on_cpu": _minutes(paper_sac_updates(), cpu_rate),
