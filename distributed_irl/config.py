@@ -156,15 +156,18 @@ def _default_scenes() -> dict[str, SceneConfig]:
     # Drops the far band of the campus image (top rows, where the perspective map stretches a
     # pixel past 3.5 cm) and the frame's edges.
     students_roi = (-5.0, -7.0, 6.0, 8.5)
+    zara_roi = (4.5, -5.0, 21.5, 2.0)  # the sidewalk; drops people crossing the road or entering shops
+    zara_files = ("raw_vsp/crowds_zara01.vsp", "raw_vsp/crowds_zara02.vsp", "raw_vsp/crowds_zara03.vsp")
     return {
         "students001": SceneConfig(("raw_vsp/students001.vsp",), students_h, students_image, students_roi),
         "students003": SceneConfig(("raw_vsp/students003.vsp",), students_h, students_image, students_roi),
-        "zara": SceneConfig(
-            ("raw_vsp/crowds_zara01.vsp", "raw_vsp/crowds_zara02.vsp", "raw_vsp/crowds_zara03.vsp"),
-            zara_h,
-            "scene/zara01_bg.png",
-            (4.5, -5.0, 21.5, 2.0),  # the sidewalk; drops people crossing the road or entering shops
-        ),
+        # The paper's test scene: the three recordings of one camera, one after the other.
+        "zara": SceneConfig(zara_files, zara_h, "scene/zara01_bg.png", zara_roi),
+        # Each recording alone, so that one can be held out of training.
+        **{
+            name: SceneConfig((path,), zara_h, "scene/zara01_bg.png", zara_roi)
+            for name, path in zip(("zara01", "zara02", "zara03"), zara_files, strict=True)
+        },
     }
 
 
@@ -230,6 +233,14 @@ class DataConfig:
 def _check_scene_names(cfg: ExperimentConfig) -> None:
     known = sorted(cfg.data.scenes)
     _check(cfg.env.scene in cfg.data.scenes, "env.scene", f"unknown scene {cfg.env.scene!r}; data.scenes has {known}")
+    for name in cfg.env.scenes:
+        _check(name in cfg.data.scenes, "env.scenes", f"unknown scene {name!r}; data.scenes has {known}")
+    _check(len(set(cfg.env.scenes)) == len(cfg.env.scenes), "env.scenes", "names a scene twice")
+
+
+def training_scenes(env_cfg: EnvConfig) -> tuple[str, ...]:
+    """The scenes a training runs in: `env.scenes`, or `env.scene` alone."""
+    return env_cfg.scenes or (env_cfg.scene,)
 
 
 @dataclass(frozen=True)
@@ -299,6 +310,10 @@ class EnvConfig:
 
     scene: str = "students001"
     """Scene the env replays (a key of data.scenes)."""
+    scenes: tuple[str, ...] = ()
+    """The scenes a training runs in, when more than one (keys of data.scenes): each rollout worker's env slots
+    are spread over them (slot i in scenes[i mod len]), and the demonstrations are every scene's. (): `scene`
+    alone. Evaluation, renders and the other commands read `scene` or their own --scenes."""
     max_speed_mps: float = 1.5
     """Action 0 in [-1, 1] maps linearly to a target forward speed in [0, max_speed_mps]."""
     max_heading_rate_rad_s: float = 1.5 * math.pi
@@ -326,6 +341,13 @@ class EnvConfig:
     social-force crowd, the other slots' among `crowd` (`social_force_slots` rounds it to whole slots, at least
     one). Training only: evaluation, renders, the demonstrations and det-MEDIRL's reward roll-outs keep `crowd`.
     With crowd=social_force every slot is among it anyway. 0: every slot among `crowd`."""
+    observation: Literal["risk", "neighbours", "risk_and_neighbours"] = "risk"
+    """What the policy and the critics observe. risk: the 80 risk features (the paper's). neighbours: the agent's
+    own state and its `num_neighbours` nearest people, positions and velocities in its frame
+    (`features.neighbours`), pooled by attention. risk_and_neighbours: both side by side. The reward reads the
+    risk features whatever the policy observes."""
+    num_neighbours: int = 6
+    """k, the people the neighbour observation holds (the nearest present ones; padding where fewer are)."""
 
     def __post_init__(self) -> None:
         _check(self.max_speed_mps > 0, "env.max_speed_mps", "must be > 0")
@@ -335,6 +357,7 @@ class EnvConfig:
         _check(self.pedestrian_diameter_m > 0, "env.pedestrian_diameter_m", "must be > 0")
         _check_registered(CROWDS, self.crowd)
         _check(0 <= self.social_force_share <= 1, "env.social_force_share", "must be in [0, 1]")
+        _check(self.num_neighbours >= 1, "env.num_neighbours", "must be >= 1")
 
 
 def social_force_slots(share: float, num_envs: int) -> int:
@@ -410,6 +433,9 @@ class SACConfig:
 
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layers of the policy and of each Q network (ReLU)."""
+    encoder_sizes: tuple[int, ...] = (64, 64)
+    """With `env.observation: neighbours`: the layers of the per-neighbour embedding that the policy and each Q
+    network pool by attention before their hidden layers (the last size is the embedding's width)."""
     lr: float = 3e-4
     """AdamW learning rate of policy, critics and temperature."""
     lr_decay: float = 1.0
@@ -459,6 +485,9 @@ class SACConfig:
 
     def __post_init__(self) -> None:
         _check(len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "sac.hidden_sizes", "needs positive sizes")
+        _check(
+            len(self.encoder_sizes) >= 1 and min(self.encoder_sizes) >= 1, "sac.encoder_sizes", "needs positive sizes"
+        )
         _check(self.lr > 0, "sac.lr", "must be > 0")
         _check(0 <= self.policy_average < 1, "sac.policy_average", "must be in [0, 1)")
         _check(0 < self.lr_decay <= 1, "sac.lr_decay", "must be in (0, 1]")

@@ -1,11 +1,14 @@
 """A trained policy outside the simulator: ONNX export and `Navigator`, one robot's control step.
 
-`export_onnx` writes the deterministic policy (risk features -> tanh of the Gaussian mean) as a
-plain ONNX graph (Gemm and Relu layers, then Tanh), with everything a robot needs to rebuild its
-observation in the file's metadata: the feature constants, the env's action scaling and the frame
-period the features were computed at. `Navigator` turns what a robot perceives (its pose, its goal,
-the people around it) into a command (forward speed, heading rate), computing the features with the
-env's own `risk_features`. Its ONNX path needs numpy and onnxruntime only: no torch, no Ray.
+`export_onnx` writes the deterministic policy (observation -> tanh of the Gaussian mean) as a
+plain ONNX graph (Gemm and Relu layers, then Tanh; with a neighbour observation the attention
+pooling of `nets.encoder` in front, in MatMul, Softmax and ReduceSum), with everything a robot
+needs to rebuild its observation in the file's metadata: the feature constants, the observation
+(`observation`, `num_neighbours`), the env's action scaling and the frame period
+the features were computed at. `Navigator` turns what a robot perceives (its pose, its goal, the
+people around it) into a command (forward speed, heading rate), computing the observation with the
+env's own `risk_features` and `neighbour_observation`. Its ONNX path needs numpy and onnxruntime
+only: no torch, no Ray.
 """
 
 from __future__ import annotations
@@ -21,6 +24,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from distributed_irl.config import EnvConfig, ExperimentConfig, FeaturesConfig, config_to_dict
+from distributed_irl.features.neighbours import (
+    ABSENT_SCORE,
+    NEIGHBOUR_DIM,
+    OWN_DIM,
+    ObservationLayout,
+    neighbour_observation,
+)
 from distributed_irl.features.risk import feature_dim, risk_features
 
 METADATA_KEY = "distributed_irl"
@@ -40,11 +50,20 @@ class DeployConstants:
     """Action 1 in [-1, 1] maps linearly to a heading rate in [-max, +max]."""
     dt_s: float
     """Seconds between two control steps: the frame period of the training data (features use it)."""
+    observation: str = "risk"
+    """What the policy observes (`env.observation`); files written before the key read as risk."""
+    num_neighbours: int = 6
+    """The neighbour observation's k (`env.num_neighbours`), unread for the risk features alone."""
 
     @classmethod
     def from_config(cls, cfg: ExperimentConfig) -> DeployConstants:
         env: EnvConfig = cfg.env
-        return cls(cfg.features, env.max_speed_mps, env.max_heading_rate_rad_s, 1.0 / cfg.data.fps)
+        scaling = (env.max_speed_mps, env.max_heading_rate_rad_s, 1.0 / cfg.data.fps)
+        return cls(cfg.features, *scaling, env.observation, env.num_neighbours)
+
+    @property
+    def layout(self) -> ObservationLayout:
+        return ObservationLayout.of(self.observation, self.num_neighbours, feature_dim(self.features))
 
     def to_json(self, **provenance: Any) -> str:
         return json.dumps({**config_to_dict(self), **provenance}, sort_keys=True)
@@ -55,8 +74,9 @@ class DeployConstants:
             data = json.loads(text)
             fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data["features"].items()}
             features = FeaturesConfig(**fields)
-            scaling = (float(data[key]) for key in ("max_speed_mps", "max_heading_rate_rad_s", "dt_s"))
-            return cls(features, *scaling)
+            speed, rate, dt = (float(data[key]) for key in ("max_speed_mps", "max_heading_rate_rad_s", "dt_s"))
+            observation, neighbours = str(data.get("observation", "risk")), int(data.get("num_neighbours", 6))
+            return cls(features, speed, rate, dt, observation, neighbours)
         except (ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"{source}: its {METADATA_KEY} metadata is not this project's ({exc})") from None
 
@@ -78,29 +98,97 @@ def _require(module: str) -> Any:
         raise ModuleNotFoundError(f"{module} is not installed: pip install -e '.[deploy]'") from None
 
 
-def _policy_layers(state: Mapping[str, Any]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(weight (out, in), bias (out,)) of each Linear of a policy state dict, in order (`net.0`, `net.2`, ...)."""
-    indices = sorted(int(name.split(".")[1]) for name in state if name.startswith("net.") and name.endswith(".weight"))
+def _layers(state: Mapping[str, Any], prefix: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(weight (out, in), bias (out,)) of each Linear under `prefix` (`encoder.embed.`), in order."""
+    indices = sorted(
+        int(name[len(prefix) :].split(".")[0]) for name in state if name.startswith(prefix) and name.endswith(".weight")
+    )
     return [
-        (np.asarray(state[f"net.{i}.weight"], np.float32), np.asarray(state[f"net.{i}.bias"], np.float32))
+        (np.asarray(state[f"{prefix}{i}.weight"], np.float32), np.asarray(state[f"{prefix}{i}.bias"], np.float32))
         for i in indices
     ]
 
 
+class _Graph:
+    """ONNX nodes and initialisers under construction, each output named afresh."""
+
+    def __init__(self) -> None:
+        from onnx import helper, numpy_helper
+
+        self.helper, self.numpy_helper = helper, numpy_helper
+        self.nodes: list[Any] = []
+        self.weights: list[Any] = []
+        self.count = 0
+
+    def constant(self, value: Any, dtype: Any = np.int64) -> str:
+        name = f"c{len(self.weights)}"
+        self.weights.append(self.numpy_helper.from_array(np.asarray(value, dtype), name))
+        return name
+
+    def op(self, kind: str, *inputs: str, **attributes: Any) -> str:
+        self.count += 1
+        out = f"t{self.count}"
+        self.nodes.append(self.helper.make_node(kind, list(inputs), [out], **attributes))
+        return out
+
+    def slice(self, x: str, start: int, end: int, axis: int) -> str:
+        return self.op("Slice", x, self.constant([start]), self.constant([end]), self.constant([axis]))
+
+    def dense(self, x: str, layers: list[tuple[np.ndarray, np.ndarray]], relu_last: bool) -> str:
+        """x @ W^T + b per layer (any leading axes), ReLU between them and, with `relu_last`, after the last."""
+        for index, (weight, bias) in enumerate(layers):
+            x = self.op(
+                "Add", self.op("MatMul", x, self.constant(weight.T, np.float32)), self.constant(bias, np.float32)
+            )
+            if relu_last or index < len(layers) - 1:
+                x = self.op("Relu", x)
+        return x
+
+
+def _neighbour_encoder(graph: _Graph, state: Mapping[str, Any], features: str, layout: ObservationLayout) -> str:
+    """`nets.encoder.NeighbourEncoder` in ONNX operators: (batch, D) -> (batch, OWN_DIM + H)."""
+    start, k = layout.risk_dim, layout.num_neighbours
+    own = graph.slice(features, start, start + OWN_DIM, 1)
+    neighbours = graph.slice(features, start + OWN_DIM, layout.dim, 1)
+    neighbours = graph.op("Reshape", neighbours, graph.constant([-1, k, NEIGHBOUR_DIM]))
+    values = graph.slice(neighbours, 0, NEIGHBOUR_DIM - 1, 2)
+    present = graph.slice(neighbours, NEIGHBOUR_DIM - 1, NEIGHBOUR_DIM, 2)  # (batch, k, 1)
+    across = graph.constant([1, k, 1])
+    own_each = graph.op("Expand", graph.op("Unsqueeze", own, graph.constant([1])), across)
+    embedding = graph.dense(graph.op("Concat", own_each, values, axis=2), _layers(state, "encoder.embed."), True)
+    axis1 = graph.constant([1])
+    total = graph.op("ReduceSum", graph.op("Mul", embedding, present), axis1, keepdims=1)
+    count = graph.op("Max", graph.op("ReduceSum", present, axis1, keepdims=1), graph.constant([1.0], np.float32))
+    mean = graph.op("Expand", graph.op("Div", total, count), across)
+    score = graph.dense(graph.op("Concat", embedding, mean, axis=2), _layers(state, "encoder.score."), False)
+    is_present = graph.op("Greater", present, graph.constant([0.0], np.float32))
+    score = graph.op("Where", is_present, score, graph.constant([ABSENT_SCORE], np.float32))
+    weight = graph.op("Mul", graph.op("Softmax", score, axis=1), present)
+    pooled = graph.op("ReduceSum", graph.op("Mul", weight, embedding), axis1, keepdims=0)
+    if layout.with_risk:
+        return graph.op("Concat", graph.slice(features, 0, start, 1), own, pooled, axis=1)
+    return graph.op("Concat", own, pooled, axis=1)
+
+
 def onnx_policy_bytes(state: Mapping[str, Any], metadata: str) -> bytes:
-    """The deterministic policy as an ONNX model: Gemm (+ Relu) per layer, the mean half of the output, Tanh.
+    """The deterministic policy as an ONNX model: the neighbour encoder where the policy has one, Gemm (+ Relu) per
+    layer, the mean half of the output, Tanh.
 
     Args:
         state: the policy's state dict (`TanhGaussianPolicy.state_dict()`, tensors or arrays).
-        metadata: stored under `METADATA_KEY`.
+        metadata: stored under `METADATA_KEY`, the JSON of `DeployConstants` (its observation layout is the input's).
     """
     onnx = _require("onnx")
     from onnx import TensorProto, helper, numpy_helper
 
-    layers = _policy_layers(state)
+    layout = DeployConstants.from_json(metadata, "the metadata").layout
+    layers = _layers(state, "net.")
     action_dim = layers[-1][0].shape[0] // 2
-    nodes, weights = [], []
+    graph = _Graph()
+    nodes, weights = graph.nodes, graph.weights
     current = INPUT_NAME
+    if layout.num_neighbours:
+        current = _neighbour_encoder(graph, state, INPUT_NAME, layout)
     for index, (weight, bias) in enumerate(layers):
         weights += [numpy_helper.from_array(weight, f"w{index}"), numpy_helper.from_array(bias, f"b{index}")]
         out = f"h{index}"
@@ -117,7 +205,7 @@ def onnx_policy_bytes(state: Mapping[str, Any], metadata: str) -> bytes:
     graph = helper.make_graph(
         nodes,
         "distributed_irl_policy",
-        [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, ["batch", layers[0][0].shape[1]])],
+        [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, ["batch", layout.dim])],
         [helper.make_tensor_value_info(OUTPUT_NAME, TensorProto.FLOAT, ["batch", action_dim])],
         weights,
     )
@@ -158,7 +246,7 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str | None = N
         "out": str(out),
         "run": str(run_dir),
         "checkpoint": folder.name,
-        "features": feature_dim(constants.features),
+        "features": constants.layout.dim,
         "actions": 2,
         "bytes": len(payload),
     }
@@ -199,7 +287,8 @@ class Navigator:
     def __init__(self, act: Callable[[np.ndarray], np.ndarray], constants: DeployConstants) -> None:
         self._act = act
         self.constants = constants
-        self.num_features = feature_dim(constants.features)
+        self.layout = constants.layout
+        self.num_features = self.layout.dim
         self._prev_pos: np.ndarray | None = None
         self._prev_heading = 0.0
         self.last_features = np.zeros(self.num_features, np.float32)
@@ -241,8 +330,9 @@ class Navigator:
     ) -> Command:
         """The command for the next `dt_s` seconds: forward speed (m/s) and heading rate (rad/s, CCW).
 
-        The risk features are computed as the env computes them (`last_features` keeps them), and
-        this position and heading become the history of the next step.
+        The observation is computed as the env computes it (`last_features` keeps it): the risk features, then
+        the neighbour block where the policy reads one; this position and heading become the history of the
+        next step.
 
         Args:
             robot_xy: (2,) metres, any fixed world frame (the people and goal in the same one).
@@ -259,21 +349,16 @@ class Navigator:
         heading = np.array([float(robot_heading)])
         prev_pos = pos if self._prev_pos is None else self._prev_pos
         prev_heading = heading if self._prev_pos is None else np.array([self._prev_heading])
-        features = risk_features(
-            pos,
-            prev_pos,
-            heading,
-            prev_heading,
-            np.asarray(goal_xy, np.float64).reshape(1, 2),
-            people,
-            velocities,
-            np.ones(people.shape[:2], bool),
-            self.constants.features,
-            self.constants.dt_s,
-        )
+        c = self.constants
+        goal = np.asarray(goal_xy, np.float64).reshape(1, 2)
+        present = np.ones(people.shape[:2], bool)
+        perceived = (pos, prev_pos, heading, prev_heading, goal, people, velocities, present)
+        features = risk_features(*perceived, c.features, c.dt_s)
+        if self.layout.num_neighbours:
+            block = neighbour_observation(*perceived, c.num_neighbours, c.dt_s, c.max_heading_rate_rad_s * c.dt_s)
+            features = np.concatenate([features, block], axis=1)
         self._prev_pos, self._prev_heading = pos, float(robot_heading)
         self.last_features = features[0]
         action = np.clip(self._act(features)[0], -1.0, 1.0)
         self.last_action = action
-        c = self.constants
         return Command(float((action[0] + 1.0) * 0.5 * c.max_speed_mps), float(action[1] * c.max_heading_rate_rad_s))

@@ -30,7 +30,7 @@ from typing import Any
 import torch
 
 from distributed_irl.config import ExperimentConfig, load_config, save_config
-from distributed_irl.features.risk import feature_dim
+from distributed_irl.features.neighbours import observation_layout
 from distributed_irl.nets.critic import TwinQ
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet
@@ -264,6 +264,18 @@ def check_shapes(expected: dict[str, torch.Tensor], saved: Any, where: str, key:
             )
 
 
+def method_name(cfg: ExperimentConfig) -> str:
+    """The name a run's method goes by in reports: `train.algo`, followed by `+neighbours` for a policy of the
+    neighbour observation (`env.observation`), so that the two observations of one objective stay apart."""
+    algo = cfg.train.algo
+    return algo if cfg.env.observation == "risk" else f"{algo}+{cfg.env.observation}"
+
+
+def _net_keys(cfg: ExperimentConfig) -> str:
+    """The config keys that shape the policy and the critics, as a shape error names them."""
+    return "sac.hidden_sizes" if cfg.env.observation == "risk" else "sac.hidden_sizes or sac.encoder_sizes"
+
+
 def check_checkpoint_fits(
     cfg: ExperimentConfig,
     state: dict[str, Any],
@@ -273,13 +285,14 @@ def check_checkpoint_fits(
     """Every net of a checkpoint has the shapes the run's config builds: the policy and critics
     (`sac.hidden_sizes`) and the reward net (`irl.hidden_sizes`), made by `build_reward_net(obs_dim)` (the
     objective's `reward_net`; default `RewardNet.from_config`)."""
-    dim = feature_dim(cfg.features)
+    layout = observation_layout(cfg.env, cfg.features)
     sac = cfg.sac
-    policy = TanhGaussianPolicy(dim, 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
-    check_shapes(policy.state_dict(), state["sac"].get("policy"), where, "sac.hidden_sizes", "policy")
-    critic = TwinQ(dim, 2, sac.hidden_sizes)
-    check_shapes(critic.state_dict(), state["sac"].get("q"), where, "sac.hidden_sizes", "critic")
+    policy = TanhGaussianPolicy.from_config(layout, sac)
+    check_shapes(policy.state_dict(), state["sac"].get("policy"), where, _net_keys(cfg), "policy")
+    critic = TwinQ(layout, 2, sac.hidden_sizes, sac.encoder_sizes)
+    check_shapes(critic.state_dict(), state["sac"].get("q"), where, _net_keys(cfg), "critic")
     if state.get("reward") is not None:
+        dim = layout.risk_dim
         net = build_reward_net(dim) if build_reward_net is not None else RewardNet.from_config(dim, cfg.irl)
         check_shapes(net.state_dict(), state["reward"].get("net"), where, "irl.hidden_sizes", "reward net")
 
@@ -311,9 +324,9 @@ def load_policy(
         raise FileNotFoundError(f"{run_dir}: no checkpoint to load a policy from")
     state = _load_state(folder / "state.pt")
     sac = cfg.sac
-    policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    policy = TanhGaussianPolicy.from_config(observation_layout(cfg.env, cfg.features), sac)
     weights = state["sac"].get("policy_average" if sac.policy_average > 0 else "policy")
-    check_shapes(policy.state_dict(), weights, str(folder / "state.pt"), "sac.hidden_sizes", "policy")
+    check_shapes(policy.state_dict(), weights, str(folder / "state.pt"), _net_keys(cfg), "policy")
     policy.load_state_dict(weights)
     policy.eval()
     return cfg, policy

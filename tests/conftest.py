@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from distributed_irl.config import DataConfig, ExperimentConfig, load_config
+from distributed_irl.config import CleaningConfig, DataConfig, ExperimentConfig, SceneConfig, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -142,3 +142,66 @@ def tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path: Path) -> Callable[..., 
 def module_tiny_cfg(experiment_cfg: ExperimentConfig, tmp_path_factory: pytest.TempPathFactory) -> TinyConfig:
     """`tiny_cfg` for module-scoped fixtures: a run trained once and read by several tests."""
     return TinyConfig(experiment_cfg, tmp_path_factory.mktemp("module"))
+
+
+Track = tuple[tuple[float, float], tuple[float, float], int, int]
+"""A straight walk: start and end in metres, first and last frame."""
+
+
+def write_scene(root: Path, name: str, tracks: list[Track]) -> DataConfig:
+    """A synthetic scene of straight walks (`Track`s) as a .vsp file, with a 0.02 m/px homography (the origin at
+    the image centre, y up), as scene `name` of the returned data config."""
+    lines = [f"{len(tracks)} - the number of splines"]
+    for start, end, first, last in tracks:
+        lines += ["2 - Num of control points"]
+        points = ((np.asarray(start) / 0.02, first), (np.asarray(end) / 0.02, last))
+        lines += [f"{x:.6f} {y:.6f} {frame} 0.0 - (2D point, m_id)" for (x, y), frame in points]
+    (root / f"{name}.vsp").write_text("\r\n".join(lines) + "\r\n")
+    (root / "H.txt").write_text("0 0.02 -7.2\n-0.02 0 5.76\n0 0 1\n")
+    scene = SceneConfig((f"{name}.vsp",), "H.txt", "none.png", (-50.0, -50.0, 50.0, 50.0))
+    return DataConfig(
+        ucy_dir=str(root),
+        cache_dir=str(root / "cache"),
+        cleaning=CleaningConfig(min_duration_s=0.0),
+        scenes={name: scene},
+    )
+
+
+def write_empty_scene(root: Path, num_pedestrians: int = 12) -> DataConfig:
+    """Pedestrians walking 1.2 m straight, one at a time, so every episode's scene is empty (scene "empty")."""
+    rng = np.random.default_rng(3)
+    tracks: list[Track] = []
+    for i in range(num_pedestrians):
+        start = rng.uniform(-2.0, 2.0, size=2)
+        angle = rng.uniform(-np.pi, np.pi)
+        end = start + 1.2 * np.array([np.cos(angle), np.sin(angle)])
+        tracks.append((tuple(start), tuple(end), 100 * i, 100 * i + 40))
+    return write_scene(root, "empty", tracks)
+
+
+def write_crossing_scene(root: Path, num_pairs: int = 6) -> DataConfig:
+    """Pairs of people, one pair at a time, crossing each other's path 1 m from their starts and walking on 0.6 m
+    (scene "crossing"): one at 1.25 m/s, at the crossing 0.8 s in, the other at 0.8 m/s, passing 0.3 m behind it.
+    An agent in the slower one's place that walks straight at its goal at 1.25 m/s collides."""
+    rng = np.random.default_rng(4)
+    tracks: list[Track] = []
+    for i in range(num_pairs):
+        centre = rng.uniform(-2.0, 2.0, size=2)
+        angle = rng.uniform(-np.pi, np.pi)
+        along, across = np.array([np.cos(angle), np.sin(angle)]), np.array([-np.sin(angle), np.cos(angle)])
+        first = 100 * i
+        tracks.append((tuple(centre - across), tuple(centre + 0.6 * across), first, first + 32))  # 1.25 m/s
+        tracks.append((tuple(centre - along), tuple(centre + 0.6 * along), first, first + 50))  # 0.8 m/s
+    return write_scene(root, "crossing", tracks)
+
+
+@pytest.fixture
+def empty_scene(tmp_path: Path) -> DataConfig:
+    """The data config of an empty scene (see `write_empty_scene`) under tmp_path, as scene "empty"."""
+    return write_empty_scene(tmp_path)
+
+
+@pytest.fixture
+def crossing_scene(tmp_path: Path) -> DataConfig:
+    """The data config of the crossing scene (see `write_crossing_scene`) under tmp_path, as scene "crossing"."""
+    return write_crossing_scene(tmp_path)

@@ -18,7 +18,7 @@ from distributed_irl.cli import main
 from distributed_irl.config import ExperimentConfig, save_config
 from distributed_irl.deploy import METADATA_KEY, DeployConstants, Navigator, export_onnx, onnx_policy_bytes
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
-from distributed_irl.features.risk import feature_dim
+from distributed_irl.features.neighbours import NEIGHBOUR_DIM, OWN_DIM, ObservationLayout, observation_layout
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.runs import load_policy
 from distributed_irl.runtime.serial import train_serial
@@ -29,24 +29,42 @@ pytest.importorskip("onnxruntime")
 SCENE = "students003"
 
 
-@pytest.fixture(scope="module")
-def trained_run(module_tiny_cfg: Any) -> Path:
-    """One short training, shared by the tests: they only read it."""
-    run_dir, _ = train_serial(module_tiny_cfg("train.iterations=150", "train.name=deploy"), progress=False)
+@pytest.fixture(scope="module", params=["risk", "neighbours"])
+def trained_run(module_tiny_cfg: Any, request: pytest.FixtureRequest) -> Path:
+    """One short training per observation, shared by the tests: they only read it."""
+    observation = request.param
+    cfg = module_tiny_cfg("train.iterations=150", f"train.name=deploy-{observation}", f"env.observation={observation}")
+    run_dir, _ = train_serial(cfg, progress=False)
     return run_dir
 
 
-def test_onnx_policy_equals_torch_on_1000_feature_vectors(experiment_cfg: ExperimentConfig, tmp_path: Path) -> None:
+def observations(layout: ObservationLayout, num: int, rng: np.random.Generator) -> np.ndarray:
+    """`num` observations of `layout`: sparse binary risk features, then (with neighbours) a block of metres and
+    m/s with a random set of neighbours present (none in the first row) and zeros for the padding."""
+    obs = (rng.random((num, layout.dim)) < 0.15).astype(np.float32)
+    if layout.num_neighbours:
+        obs[:, layout.risk_dim :] = rng.normal(0.0, 2.0, (num, layout.dim - layout.risk_dim))
+        block = obs[:, layout.risk_dim + OWN_DIM :].reshape(num, layout.num_neighbours, NEIGHBOUR_DIM)
+        block[..., -1] = rng.random(block.shape[:2]) < 0.6
+        block[0, :, -1] = 0.0
+        block[block[..., -1] == 0] = 0.0
+    obs[0, : layout.risk_dim] = 0.0
+    return obs
+
+
+@pytest.mark.parametrize("observation", ["risk", "neighbours", "risk_and_neighbours"])
+def test_onnx_policy_equals_torch_on_1000_observations(
+    experiment_cfg: ExperimentConfig, tmp_path: Path, observation: str
+) -> None:
+    cfg = dataclasses.replace(experiment_cfg, env=dataclasses.replace(experiment_cfg.env, observation=observation))
+    constants = DeployConstants.from_config(cfg)
     torch.manual_seed(0)
-    sac = experiment_cfg.sac  # the paper's 2x256 policy over the 80 features
-    dim = feature_dim(experiment_cfg.features)
-    policy = TanhGaussianPolicy(dim, 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    policy = TanhGaussianPolicy.from_config(constants.layout, cfg.sac)  # the paper's 2x256 policy
     with torch.no_grad():  # spread the outputs over the whole tanh range, saturated ends included
         policy.net[-1].weight.mul_(50.0)
     path = tmp_path / "policy.onnx"
-    path.write_bytes(onnx_policy_bytes(policy.state_dict(), DeployConstants.from_config(experiment_cfg).to_json()))
-    features = (np.random.default_rng(0).random((1000, dim)) < 0.15).astype(np.float32)
-    features[0] = 0.0
+    path.write_bytes(onnx_policy_bytes(policy.state_dict(), constants.to_json()))
+    features = observations(constants.layout, 1000, np.random.default_rng(0))
     navigator = Navigator.from_onnx(path)
     onnx_actions = navigator._act(features)
     with torch.no_grad():
@@ -68,7 +86,8 @@ def test_export_metadata_holds_the_run_constants(trained_run: Path, tmp_path: Pa
     assert meta["max_heading_rate_rad_s"] == cfg.env.max_heading_rate_rad_s
     assert meta["checkpoint"] == summary["checkpoint"] == "iter-000000150"
     assert Navigator.from_onnx(out).constants == DeployConstants.from_config(cfg)
-    assert summary["features"] == 80 and [p.name for p in tmp_path.joinpath("exported").iterdir()] == ["policy.onnx"]
+    assert summary["features"] == observation_layout(cfg.env, cfg.features).dim == Navigator.from_onnx(out).num_features
+    assert [p.name for p in tmp_path.joinpath("exported").iterdir()] == ["policy.onnx"]
 
 
 def _perception(env: CrowdNavEnv) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
@@ -118,7 +137,7 @@ def test_navigator_drives_an_episode_exactly_as_the_env_policy_loop(trained_run:
             by_torch.last_action[1], abs=1e-6
         )
         seen["people"] += len(perceived[3])
-        seen["features"] += int(obs.sum())
+        seen["features"] += int(obs[: observation_layout(cfg.env, cfg.features).risk_dim].sum())
         return by_torch.last_action
 
     expected_actions, expected_path = episode(env_policy)

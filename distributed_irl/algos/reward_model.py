@@ -158,8 +158,10 @@ def discount_weights(step: torch.Tensor, gamma: float) -> torch.Tensor:
 
 
 def feature_rmse(expert_obs: torch.Tensor, agent_obs: torch.Tensor) -> float:
-    """RMSE between the mean expert and the mean agent feature vector (the paper's feature-matching figure)."""
-    return float(torch.sqrt(torch.mean((expert_obs.mean(dim=0) - agent_obs.mean(dim=0)) ** 2)))
+    """RMSE between the mean expert and the mean agent feature vector (the paper's feature-matching figure), over
+    the expert's features (an agent's neighbour observation has them in front of its own block)."""
+    agent_features = agent_obs[:, : expert_obs.shape[1]]
+    return float(torch.sqrt(torch.mean((expert_obs.mean(dim=0) - agent_features.mean(dim=0)) ** 2)))
 
 
 def episodes_to_tensors(batch: EpisodeBatch, device: torch.device | str = "cpu") -> EpisodeBatch:
@@ -218,19 +220,19 @@ class RewardModel:
         self.num_updates += 1
         return float(self.scheduler.get_last_lr()[0])
 
-    def rewards(
-        self, expert: EpisodeBatch, agent: EpisodeBatch
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """R_theta on every expert and agent step, computed once per distinct state (exact, much cheaper).
+    def reward_inputs(self, expert: EpisodeBatch, agent: EpisodeBatch) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct reward inputs of the expert steps, then the agent's (the first `obs_dim` columns of each
+        observation: the risk features), and each step's row among them."""
+        width = self.obs_dim
+        return unique_rows(np.concatenate([np.asarray(expert.obs)[:, :width], np.asarray(agent.obs)[:, :width]]))
 
-        Returns the expert rewards, the agent rewards, the distinct states and each agent step's state index.
-        """
-        states, inverse = unique_rows(np.concatenate([np.asarray(expert.obs), np.asarray(agent.obs)]))
-        states_t = to_device(torch.as_tensor(states), self.device)
-        rewards = self.net(states_t)
+    def rewards(self, expert: EpisodeBatch, agent: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """R_theta on every expert and agent step, computed once per distinct state (exact, much cheaper)."""
+        states, inverse = self.reward_inputs(expert, agent)
+        rewards = self.net(to_device(torch.as_tensor(states), self.device))
         index = to_device(torch.as_tensor(inverse), self.device)
         split = len(expert.obs)
-        return rewards[index[:split]], rewards[index[split:]], states_t, index[split:]
+        return rewards[index[:split]], rewards[index[split:]]
 
     def state_dict(self) -> dict[str, Any]:
         """Net, optimiser, scheduler, updates, and with `irl.grad_penalty` on (its only user) `penalty_rng`'s state;

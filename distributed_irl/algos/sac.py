@@ -33,6 +33,7 @@ from torch import nn
 
 from distributed_irl.algos.device import cpu_copy, resolve_device, to_device
 from distributed_irl.config import SACConfig
+from distributed_irl.features.neighbours import ObservationLayout
 from distributed_irl.nets.critic import TwinQ
 from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy
@@ -287,7 +288,8 @@ class SAC:
     same initial weights on every device.
 
     Args:
-        obs_dim: observation features F.
+        obs: observation features F, or the observation's layout (`CrowdCore.layout`; with neighbours the
+            policy and the critics encode them, `nets.encoder`).
         action_dim: action dimensions A.
         cfg: SAC hyperparameters.
         seed: seeds network initialisation and the learner's own noise generator (the global
@@ -296,7 +298,12 @@ class SAC:
     """
 
     def __init__(
-        self, obs_dim: int, action_dim: int, cfg: SACConfig, seed: int, device: torch.device | str | None = None
+        self,
+        obs: int | ObservationLayout,
+        action_dim: int,
+        cfg: SACConfig,
+        seed: int,
+        device: torch.device | str | None = None,
     ) -> None:
         self.cfg = cfg
         self.device = resolve_device(cfg.device, "sac.device") if device is None else torch.device(device)
@@ -310,10 +317,8 @@ class SAC:
         init_seed, noise_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(2))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(init_seed)
-            self.policy = TanhGaussianPolicy(
-                obs_dim, action_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max
-            ).to(self.device)
-            self.q = TwinQ(obs_dim, action_dim, cfg.hidden_sizes).to(self.device)
+            self.policy = TanhGaussianPolicy.from_config(obs, cfg, action_dim).to(self.device)
+            self.q = TwinQ(obs, action_dim, cfg.hidden_sizes, cfg.encoder_sizes).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.policy_average = copy.deepcopy(self.policy).requires_grad_(False) if cfg.policy_average > 0 else None
         """The moving average of the policy's weights (`cfg.policy_average`), or None."""

@@ -13,9 +13,9 @@ import numpy as np
 
 from distributed_irl.components.learners import RewardLearner, SACLearner
 from distributed_irl.components.rollout import ACTION_DIM
-from distributed_irl.config import ExperimentConfig
-from distributed_irl.envs.demos import load_demos, load_expert_steps
-from distributed_irl.features.risk import feature_dim
+from distributed_irl.config import ExperimentConfig, training_scenes
+from distributed_irl.envs.demos import training_demos, training_expert_steps
+from distributed_irl.features.neighbours import observation_layout
 from distributed_irl.objectives import make_objective
 
 
@@ -36,7 +36,8 @@ class Builder:
         self.cfg = cfg
         self.objective = make_objective(cfg)
         self.schedule = self.objective.schedule()
-        self.obs_dim = feature_dim(cfg.features)
+        self.layout = observation_layout(cfg.env, cfg.features)
+        """The observation's columns: the policy and critics read it whole, the reward nets its risk features."""
         self.worker_seeds = self.seeds().workers
         """`worker_kwargs` spawns `num_workers` children from it per call, in worker order: worker i of n gets
         child i * (n + 1), in every runtime."""
@@ -54,9 +55,10 @@ class Builder:
         """The SAC learner, its policy warm-started by `sac.init_from_bc` BC updates."""
         cfg = self.cfg
         objective = self.objective
-        expert = load_expert_steps(cfg.env.scene, cfg.data, cfg.env, cfg.features) if self.clones_demos else None
+        scenes = training_scenes(cfg.env)
+        expert = training_expert_steps(scenes, cfg.data, cfg.env, cfg.features) if self.clones_demos else None
         learner = SACLearner(
-            self.obs_dim,
+            self.layout,
             cfg.sac,
             cfg.irl,
             self.seeds().sac,
@@ -73,14 +75,14 @@ class Builder:
         if not self.objective.learns_reward:
             return None
         cfg = self.cfg
-        demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
-        return RewardLearner(self.obs_dim, cfg.sac, cfg.irl, demos, self.seeds().reward, self.objective)
+        demos = training_demos(training_scenes(cfg.env), cfg.data, cfg.env, cfg.features)
+        return RewardLearner(self.layout, cfg.sac, cfg.irl, demos, self.seeds().reward, self.objective)
 
     def replay_kwargs(self, error_buffer: float = 0.0) -> dict[str, Any]:
         """`ReplayBuffer` arguments with the schedule's rate limits (`error_buffer` 0: serial lockstep)."""
         return {
             "capacity": self.cfg.replay.capacity,
-            "obs_dim": self.obs_dim,
+            "obs_dim": self.layout.dim,
             "action_dim": ACTION_DIM,
             "limits": self.schedule.rate_limits(error_buffer),
             "seed": self.seeds().replay,

@@ -14,6 +14,7 @@ from distributed_irl.algos.reward_model import RewardModel, relabel_rewards, rel
 from distributed_irl.algos.sac import SAC
 from distributed_irl.config import BCConfig, IRLConfig, SACConfig
 from distributed_irl.envs.demos import ExpertDemos, ExpertSteps
+from distributed_irl.features.neighbours import ObservationLayout
 from distributed_irl.nets.mlp import load_numpy_state_dict, numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import RewardNet, ShapedRewardNet
@@ -25,6 +26,11 @@ ACTION_DIM = 2
 
 def _seed(sequence: np.random.SeedSequence) -> int:
     return int(sequence.generate_state(1)[0])
+
+
+def reward_dim(obs: int | ObservationLayout) -> int:
+    """The reward nets' input width: the risk features of a layout (an int: the observation's own width)."""
+    return obs.risk_dim if isinstance(obs, ObservationLayout) else obs
 
 
 class SACLearner:
@@ -40,7 +46,7 @@ class SACLearner:
 
     def __init__(
         self,
-        obs_dim: int,
+        obs: int | ObservationLayout,
         sac_cfg: SACConfig,
         irl_cfg: IRLConfig,
         seed: np.random.SeedSequence,
@@ -49,9 +55,11 @@ class SACLearner:
         bc_cfg: BCConfig | None = None,
         build_reward_net: Callable[[int], nn.Module] | None = None,
     ) -> None:
-        """`build_reward_net(obs_dim)` makes the reward net as the reward learner's is made (the objective's
-        `reward_net`; default `RewardNet.from_config`)."""
-        self.sac = SAC(obs_dim, ACTION_DIM, sac_cfg, seed=_seed(seed))
+        """`obs` is the observation's features or layout; `build_reward_net(features)` makes the reward net of the
+        risk features as the reward learner's is made (the objective's `reward_net`; default
+        `RewardNet.from_config`)."""
+        self.sac = SAC(obs, ACTION_DIM, sac_cfg, seed=_seed(seed))
+        obs_dim = reward_dim(obs)
         self.reward_net: nn.Module | None = None
         if relabelling is not None:
             with torch.random.fork_rng():  # a placeholder until the reward learner's weights arrive
@@ -147,7 +155,7 @@ class RewardLearner:
 
     def __init__(
         self,
-        obs_dim: int,
+        obs: int | ObservationLayout,
         sac_cfg: SACConfig,
         irl_cfg: IRLConfig,
         demos: ExpertDemos,
@@ -155,15 +163,13 @@ class RewardLearner:
         objective: Objective,
     ) -> None:
         model_seq, expert_seq = seed.spawn(2)
-        self.model = RewardModel(obs_dim, irl_cfg, seed=_seed(model_seq), build_net=objective.reward_net)
+        self.model = RewardModel(reward_dim(obs), irl_cfg, seed=_seed(model_seq), build_net=objective.reward_net)
         self.objective = objective
         self.demos = demos
         self.irl_cfg = irl_cfg
         self.expert_rng = np.random.default_rng(expert_seq)
         with torch.random.fork_rng():  # a placeholder until the SAC learner's weights arrive
-            self.policy = TanhGaussianPolicy(
-                obs_dim, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max
-            )
+            self.policy = TanhGaussianPolicy.from_config(obs, sac_cfg, ACTION_DIM)
         self.policy.requires_grad_(False).to(self.model.device)  # log pi is evaluated beside the reward net
         self.policy_version = -1
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig
+from distributed_irl.config import DataConfig, EnvConfig, FeaturesConfig, SACConfig, training_scenes
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
 from distributed_irl.envs.rollouts import Rollouts, run_episodes
@@ -45,10 +45,10 @@ class RolloutWorker:
         seed: np.random.SeedSequence,
     ) -> None:
         env_seq, action_seq, noise_seq, rollout_seq = seed.spawn(4)
-        scene = load_scene(env_cfg.scene, data_cfg)
+        scenes = [load_scene(name, data_cfg) for name in training_scenes(env_cfg)]
         self.env = CrowdNavVectorEnv(
             num_envs,
-            scene,
+            scenes,
             env_cfg,
             features_cfg,
             end_on_collision=env_cfg.end_on_collision,
@@ -56,9 +56,7 @@ class RolloutWorker:
         )
         self.obs, _ = self.env.reset(seed=int(env_seq.generate_state(1)[0]))
         with torch.random.fork_rng():  # a placeholder until the learner's weights arrive
-            self.policy = TanhGaussianPolicy(
-                self.env.core.num_features, ACTION_DIM, sac_cfg.hidden_sizes, sac_cfg.log_std_min, sac_cfg.log_std_max
-            )
+            self.policy = TanhGaussianPolicy.from_config(self.env.core.layout, sac_cfg, ACTION_DIM)
         self.policy.requires_grad_(False)
         self.policy_version = -1
         """-1 until the first weights arrive (the worker then acts uniformly at random)."""
@@ -179,9 +177,11 @@ class RolloutWorker:
 
     def rollout_episodes(self, num_episodes: int, weights: Weights | None = None) -> Rollouts:
         """Fresh episodes with the deterministic (mean) policy from pedestrians drawn at random, among the crowd
-        of `env.crowd` (`env.social_force_share` shares out the env slots of `collect` only)."""
+        of `env.crowd` (`env.social_force_share` shares out the env slots of `collect` only), in one of the
+        training scenes drawn at random (`env.scenes`)."""
         if weights is not None:
             self.set_weights(weights)
-        core = self.env.core
+        cores = self.env.scene_cores
+        core = cores[int(self.rollout_rng.integers(len(cores)))] if len(cores) > 1 else cores[0]
         pedestrians = self.rollout_rng.integers(core.scene.num_pedestrians, size=num_episodes)
         return run_episodes(core, pedestrians, episode_actor(core, self.policy))

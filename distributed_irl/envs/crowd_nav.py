@@ -26,6 +26,16 @@ def make_core(
     return CrowdCore(scene, env_cfg, features_cfg or FeaturesConfig(), end_on_collision)
 
 
+def observation_space(core: CrowdCore) -> gym.spaces.Box:
+    """The observation's space: the risk features in [0, 1], the neighbour block (metres, m/s) unbounded."""
+    layout = core.layout
+    low = np.zeros(layout.dim, np.float32)
+    low[layout.risk_dim :] = -np.inf
+    high = np.ones(layout.dim, np.float32)
+    high[layout.risk_dim :] = np.inf
+    return gym.spaces.Box(low, high, dtype=np.float32)
+
+
 def episode_info(obs: Observation, state: CrowdState, index: int) -> dict[str, Any]:
     """The info dict of episode `index`: what evaluation needs, without recomputation."""
     present = np.isfinite(obs.distances[index])
@@ -67,7 +77,9 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Observation Space
     `Box(0, 1, (80,), float32)`: the binary risk features of `distributed_irl.features.risk`
-    (heading error 4, goal direction 9, heading change 5, risk 16 x 3, intimate 8, speed 6).
+    (heading error 4, goal direction 9, heading change 5, risk 16 x 3, intimate 8, speed 6). With
+    `env.observation: neighbours` the block of `distributed_irl.features.neighbours` follows them
+    (5 + 6 k columns, unbounded): what the policy then reads, the reward reading the risk features.
 
     ## Rewards
     The paper's hand-crafted reward (Eq. 1-3): 0.1 x progress toward the goal, +1 within the goal
@@ -103,7 +115,7 @@ class CrowdNavEnv(gym.Env[np.ndarray, np.ndarray]):
         self.core = make_core(scene, env_cfg, features_cfg, data_cfg)
         self.render_mode = render_mode
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.observation_space = gym.spaces.Box(0.0, 1.0, (self.core.num_features,), np.float32)
+        self.observation_space = observation_space(self.core)
         self.state: CrowdState | None = None
         self._renderer: Any = None
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -153,7 +154,10 @@ def load_expert_steps(
         raise ValueError(f"{scene}: {len(actions)} tracker actions for {len(demos.features)} demonstration states")
     acted = np.ones(len(actions), bool)
     acted[demos.episode_offsets[1:] - 1] = False
-    return ExpertSteps(demos.features[acted], actions[acted])
+    # The policy's observation of the same states: the cached risk features, or (a neighbour observation, not
+    # cached) the core's own.
+    obs = demos.features if core.layout.num_neighbours == 0 else compute_demos(core, env_cfg.max_steps).features
+    return ExpertSteps(obs[acted], actions[acted])
 
 
 def demos_cache_path(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cfg: FeaturesConfig) -> Path:
@@ -173,8 +177,10 @@ def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cf
     """Expert demonstrations of a scene, built and cached on first use."""
     path = demos_cache_path(scene, data_cfg, env_cfg, features_cfg)
     if not path.exists():
-        # The experts walk among the recorded crowd, whichever crowd the agent trains in.
-        core = CrowdCore(load_scene(scene, data_cfg), dataclasses.replace(env_cfg, crowd="replay"), features_cfg)
+        # The experts walk among the recorded crowd, whichever crowd the agent trains in; the reward reads their
+        # risk features, whatever the policy observes.
+        expert_cfg = dataclasses.replace(env_cfg, crowd="replay", observation="risk")
+        core = CrowdCore(load_scene(scene, data_cfg), expert_cfg, features_cfg)
         demos = compute_demos(core, env_cfg.max_steps)
         lengths = np.diff(demos.episode_offsets)
         flat = pa.array(demos.features.astype(np.uint8).reshape(-1), pa.uint8())
@@ -199,3 +205,32 @@ def load_demos(scene: str, data_cfg: DataConfig, env_cfg: EnvConfig, features_cf
         pedestrians=pedestrian[starts],
         reached_goal=np.diff(offsets) <= env_cfg.max_steps,  # a track cut at the cap has max_steps + 1 states
     )
+
+
+def training_demos(
+    scenes: Sequence[str], data_cfg: DataConfig, env_cfg: EnvConfig, features_cfg: FeaturesConfig
+) -> ExpertDemos:
+    """The demonstrations of every scene a training runs in (`config.training_scenes`), episode after episode:
+    the reward learner draws expert episodes uniformly over all of them."""
+    parts = [load_demos(scene, data_cfg, env_cfg, features_cfg) for scene in scenes]
+    if len(parts) == 1:
+        return parts[0]
+    starts = np.cumsum([0] + [len(part.features) for part in parts[:-1]])
+    return ExpertDemos(
+        scene="+".join(scenes),
+        features=np.concatenate([part.features for part in parts]),
+        episode_offsets=np.concatenate(
+            [part.episode_offsets[:-1] + start for part, start in zip(parts, starts, strict=True)]
+            + [[starts[-1] + len(parts[-1].features)]]
+        ),
+        pedestrians=np.concatenate([part.pedestrians for part in parts]),
+        reached_goal=np.concatenate([part.reached_goal for part in parts]),
+    )
+
+
+def training_expert_steps(
+    scenes: Sequence[str], data_cfg: DataConfig, env_cfg: EnvConfig, features_cfg: FeaturesConfig
+) -> ExpertSteps:
+    """`load_expert_steps` of every scene a training runs in, one after the other."""
+    parts = [load_expert_steps(scene, data_cfg, env_cfg, features_cfg) for scene in scenes]
+    return ExpertSteps(np.concatenate([p.obs for p in parts]), np.concatenate([p.action for p in parts]))

@@ -16,7 +16,8 @@ from distributed_irl.config import EnvConfig, FeaturesConfig
 from distributed_irl.data.scenes import Scene
 from distributed_irl.envs.crowds import CrowdArrays, CrowdModel, recorded_crowd
 from distributed_irl.envs.reward import handcrafted_reward
-from distributed_irl.features.risk import feature_dim, risk_features
+from distributed_irl.features.neighbours import neighbour_observation, observation_layout
+from distributed_irl.features.risk import risk_features
 from distributed_irl.registry import CROWDS
 
 INTIMATE_DISTANCE_M = 0.5
@@ -79,7 +80,8 @@ class Observation:
     """What one call of `CrowdCore.observe` computes for B episodes."""
 
     features: np.ndarray
-    """(B, F) float32 risk features: the policy's observation."""
+    """(B, F) float32 the observation (`CrowdCore.layout`): the risk features, then the neighbour block where
+    `env.observation` is neighbours."""
     reward: np.ndarray
     """(B,) float64 hand-crafted reward of the step that led here (0 at reset)."""
     terminated: np.ndarray
@@ -197,7 +199,9 @@ class CrowdCore:
         self.end_on_collision = end_on_collision
         self.features_cfg = features_cfg
         self.dt = scene.dt
-        self.num_features = feature_dim(features_cfg)
+        self.layout = observation_layout(env_cfg, features_cfg)
+        """The observation's columns: the risk features, then the neighbour block where there is one."""
+        self.num_features = self.layout.dim
         starts = scene.track_offsets[:-1]
         ends = scene.track_offsets[1:] - 1
         self.start_pos = scene.positions[starts]
@@ -271,18 +275,12 @@ class CrowdCore:
         distances = np.where(mask, np.sqrt(np.einsum("bnk,bnk->bn", offset, offset)), np.inf)
         nearest = distances.min(axis=1, initial=np.inf)
         intimate = (distances <= INTIMATE_DISTANCE_M).sum(axis=1)
-        features = risk_features(
-            state.pos,
-            state.prev_pos,
-            state.heading,
-            state.prev_heading,
-            state.goal,
-            ped_pos,
-            ped_vel,
-            mask,
-            self.features_cfg,
-            self.dt,
-        )
+        seen = (state.pos, state.prev_pos, state.heading, state.prev_heading, state.goal, ped_pos, ped_vel, mask)
+        features = risk_features(*seen, self.features_cfg, self.dt)
+        if self.layout.num_neighbours:
+            turn = self.env_cfg.max_heading_rate_rad_s * self.dt
+            block = neighbour_observation(*seen, self.layout.num_neighbours, self.dt, turn)
+            features = np.concatenate([features, block], axis=1)
         to_goal = state.goal - state.pos
         goal_distance = np.sqrt(to_goal[:, 0] ** 2 + to_goal[:, 1] ** 2)
         collision = nearest < self.env_cfg.pedestrian_diameter_m

@@ -21,7 +21,6 @@ from distributed_irl.envs.controllers import BASELINES, baseline_actor
 from distributed_irl.envs.rollouts import run_episodes
 from distributed_irl.envs.simulator import CrowdCore
 from distributed_irl.eval.metrics import rollout_metrics
-from distributed_irl.features.risk import feature_dim
 from distributed_irl.nets.mlp import load_numpy_state_dict
 from distributed_irl.nets.policy import TanhGaussianPolicy, episode_actor
 
@@ -74,10 +73,7 @@ class Evaluator:
             return rollout_metrics(core, run_episodes(core, pedestrians, baseline_actor(core, policy, self.baselines)))
         net = None
         if isinstance(policy, PolicySpec):
-            sac = policy.sac
-            net = TanhGaussianPolicy(
-                feature_dim(self.features_cfg), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max
-            )
+            net = TanhGaussianPolicy.from_config(core.layout, policy.sac)
             load_numpy_state_dict(net, policy.arrays)
             net.eval()
         act = episode_actor(core, net)

@@ -1,6 +1,7 @@
 """`write_report`: the paper's figures (PNG), a video and report.md from evaluated run directories.
 
-Runs are grouped by method (`train.algo`); each run is one seed. Every number in the report is a
+Runs are grouped by method (`train.algo`, and the observation where it is not the risk features:
+`runs.method_name`); each run is one seed. Every number in the report is a
 mean over seeds of the per-seed mean over episodes, with a 95% t-interval over seeds; the ground
 truth is deterministic, so it has one value and no interval.
 """
@@ -36,7 +37,7 @@ from distributed_irl.eval.metrics import (
 )
 from distributed_irl.nets.policy import episode_actor
 from distributed_irl.plotting import plt, save_figure
-from distributed_irl.runs import json_safe, load_policy, load_run_config, read_metrics, write_text_atomic
+from distributed_irl.runs import json_safe, load_policy, load_run_config, method_name, read_metrics, write_text_atomic
 
 METHODS = ("replay_irl", "det_medirl", "sac_handcrafted", GROUND_TRUTH)
 LABELS = {
@@ -70,7 +71,8 @@ def method_order(names: Any) -> list[str]:
 
 
 def label(method: str) -> str:
-    return LABELS.get(method, method)
+    algo, _, observation = method.partition("+")
+    return f"{LABELS.get(algo, algo)}, {observation}" if observation else LABELS.get(method, method)
 
 
 def colour(method: str) -> str:
@@ -101,12 +103,15 @@ class _Run:
 
     @property
     def algo(self) -> str:
-        return self.cfg.train.algo
+        """The method the run is grouped under (`method_name`)."""
+        return method_name(self.cfg)
 
 
 def _rows(run: _Run, method: str, scene: str, crowd: str = "replay") -> Any:
+    """The run's evaluated episodes of `method` (its own, `run.algo`, or a reference) in `scene` and `crowd`."""
     table = run.table
-    return table[(table["method"] == method) & (table["scene"] == scene) & (table["crowd"] == crowd)]
+    stored = run.cfg.train.algo if method == run.algo else method  # the evaluation names a run's own by train.algo
+    return table[(table["method"] == stored) & (table["scene"] == scene) & (table["crowd"] == crowd)]
 
 
 def _columns(frame: Any) -> dict[str, np.ndarray]:

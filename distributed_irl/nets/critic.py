@@ -7,6 +7,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from distributed_irl.features.neighbours import ObservationLayout
+from distributed_irl.nets.encoder import make_encoder
 from distributed_irl.nets.mlp import make_mlp
 
 
@@ -17,16 +19,28 @@ class TwinQ(nn.Module):
     `torch.baddbmm` per layer measured slower on CPU (60 against 64 SAC updates/s in fp32, 98 against
     106 under bf16) than two plain matmuls.
 
+    With a neighbour observation each network has an encoder of its own (`nets.encoder`), of the policy's form,
+    and the MLP reads its output beside the action.
+
     Args:
-        obs_dim: observation features F.
+        obs: observation features F, or the observation's layout (`CrowdCore.layout`).
         action_dim: action dimensions A (normalised actions in [-1, 1]).
         hidden_sizes: hidden widths of each Q network (ReLU).
+        encoder_sizes: the neighbour embedding's layers (`sac.encoder_sizes`), where there is an encoder.
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int]) -> None:
+    def __init__(
+        self,
+        obs: int | ObservationLayout,
+        action_dim: int,
+        hidden_sizes: Sequence[int],
+        encoder_sizes: Sequence[int] = (64, 64),
+    ) -> None:
         super().__init__()
-        self.q1 = make_mlp(obs_dim + action_dim, hidden_sizes, 1)
-        self.q2 = make_mlp(obs_dim + action_dim, hidden_sizes, 1)
+        self.encoder1, width = make_encoder(obs, encoder_sizes)
+        self.encoder2, _ = make_encoder(obs, encoder_sizes)
+        self.q1 = make_mlp(width + action_dim, hidden_sizes, 1)
+        self.q2 = make_mlp(width + action_dim, hidden_sizes, 1)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both Q values.
@@ -38,5 +52,6 @@ class TwinQ(nn.Module):
         Returns:
             (q1, q2), each (B,) float32.
         """
-        x = torch.cat([obs, action], dim=-1)
-        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+        q1 = self.q1(torch.cat([self.encoder1(obs), action], dim=-1))
+        q2 = self.q2(torch.cat([self.encoder2(obs), action], dim=-1))
+        return q1.squeeze(-1), q2.squeeze(-1)

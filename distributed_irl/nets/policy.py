@@ -19,7 +19,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from distributed_irl.config import SACConfig
 from distributed_irl.envs.simulator import CrowdCore, CrowdState
+from distributed_irl.features.neighbours import ObservationLayout
+from distributed_irl.nets.encoder import make_encoder
 from distributed_irl.nets.mlp import make_mlp
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -45,21 +48,35 @@ class TanhGaussianPolicy(nn.Module):
     """pi(a|s): an MLP gives mean and log std of u; the action is tanh(u).
 
     Args:
-        obs_dim: observation features F.
+        obs: observation features F, or the observation's layout (`CrowdCore.layout`): with neighbours, the MLP
+            reads what a `NeighbourEncoder` makes of them (`nets.encoder`).
         action_dim: action dimensions A.
         hidden_sizes: hidden widths of the MLP (ReLU).
         log_std_min: lower clamp of log std.
         log_std_max: upper clamp of log std.
+        encoder_sizes: the neighbour embedding's layers (`sac.encoder_sizes`), where there is an encoder.
     """
 
     def __init__(
-        self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int], log_std_min: float, log_std_max: float
+        self,
+        obs: int | ObservationLayout,
+        action_dim: int,
+        hidden_sizes: Sequence[int],
+        log_std_min: float,
+        log_std_max: float,
+        encoder_sizes: Sequence[int] = (64, 64),
     ) -> None:
         super().__init__()
         self.action_dim = action_dim
         self.log_std_min = log_std_min
         self.log_std_max = log_std_max
-        self.net = make_mlp(obs_dim, hidden_sizes, 2 * action_dim)
+        self.encoder, width = make_encoder(obs, encoder_sizes)
+        self.net = make_mlp(width, hidden_sizes, 2 * action_dim)
+
+    @classmethod
+    def from_config(cls, obs: int | ObservationLayout, cfg: SACConfig, action_dim: int = 2) -> TanhGaussianPolicy:
+        """The policy `cfg` (`sac.*`) describes, for observations `obs`."""
+        return cls(obs, action_dim, cfg.hidden_sizes, cfg.log_std_min, cfg.log_std_max, cfg.encoder_sizes)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Parameters of the pre-squash Gaussian.
@@ -70,7 +87,7 @@ class TanhGaussianPolicy(nn.Module):
         Returns:
             (mean, log_std), each (B, A) float32; log_std clamped to [log_std_min, log_std_max].
         """
-        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        mean, log_std = self.net(self.encoder(obs)).chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def sample(

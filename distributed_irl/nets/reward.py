@@ -16,8 +16,12 @@ from distributed_irl.nets.mlp import make_mlp
 class RewardNet(nn.Module):
     """MLP reward of the observation alone (no action, no shaping term).
 
+    It reads the first `obs_dim` columns of what it is given: the risk features, which a neighbour observation
+    (`env.observation: neighbours`) has in front of the policy's block, so a reward learns from the risk features
+    whatever the policy observes.
+
     Args:
-        obs_dim: observation features F.
+        obs_dim: observation features F (the risk features' count).
         hidden_sizes: hidden widths (ReLU); the paper's (128, 128).
         output: "linear" leaves the reward unbounded (the seed); "tanh" squashes it to (-1, 1)
             as det-MEDIRL did.
@@ -38,6 +42,7 @@ class RewardNet(nn.Module):
         if output not in ("linear", "tanh"):
             raise ValueError(f"output must be 'linear' or 'tanh', got {output!r}")
         self.output = output
+        self.obs_dim = obs_dim
         self.net = make_mlp(obs_dim, hidden_sizes, 1)
         if spectral_norm:
             for index, layer in enumerate(self.net):
@@ -53,12 +58,12 @@ class RewardNet(nn.Module):
         """Reward of each state.
 
         Args:
-            obs: (B, F) float32.
+            obs: (B, F') float32, F' >= F (the first F columns are read).
 
         Returns:
             (B,) float32 rewards.
         """
-        reward = self.net(obs).squeeze(-1)
+        reward = self.net(obs[:, : self.obs_dim]).squeeze(-1)
         return torch.tanh(reward) if self.output == "tanh" else reward
 
 

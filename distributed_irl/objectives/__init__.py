@@ -10,7 +10,7 @@ reward are four registrations; to add one, subclass `Objective` and register it 
         reward_data = "replay"
 
         def update(self, model, expert, agent, policy):
-            expert_reward, agent_reward, _, _ = model.rewards(expert, agent)
+            expert_reward, agent_reward = model.rewards(expert, agent)
             loss = agent_reward.mean() - expert_reward.mean()
             return {"reward_loss": float(loss.detach()), "reward_lr": model.step(loss)}
 

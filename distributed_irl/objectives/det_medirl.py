@@ -48,7 +48,7 @@ class DetMEDIRL(Objective):
         self, model: RewardModel, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
         expert_t, agent_t = episodes_to_tensors(expert, model.device), episodes_to_tensors(agent, model.device)
-        expert_reward, agent_reward, _, _ = model.rewards(expert, agent)
+        expert_reward, agent_reward = model.rewards(expert, agent)
         loss, metrics = det_medirl_loss(expert_reward, expert_t, agent_reward, agent_t, self.cfg.irl.gamma)
         metrics["reward_lr"] = model.step(loss)
         metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)

@@ -16,16 +16,9 @@ term, f): each batch is relabelled with f(s_t, s_{t+1}), a terminal transition g
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from distributed_irl.algos.reward_model import (
-    RewardModel,
-    absorbing_states,
-    episodes_to_tensors,
-    feature_rmse,
-    unique_rows,
-)
+from distributed_irl.algos.reward_model import RewardModel, absorbing_states, episodes_to_tensors, feature_rmse
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.nets.reward import ShapedRewardNet
 from distributed_irl.objectives.base import Relabelling
@@ -95,7 +88,7 @@ class ReplayAIRL(ReplayIRL):
         device = model.device
         expert_t, agent_t = episodes_to_tensors(expert, device), episodes_to_tensors(agent, device)
         # g and h once per distinct state, the absorbing states last.
-        distinct, inverse = unique_rows(np.concatenate([np.asarray(expert.obs), np.asarray(agent.obs)]))
+        distinct, inverse = model.reward_inputs(expert, agent)
         states = torch.as_tensor(distinct).to(device)
         table = torch.cat([states, absorbing_states(model.obs_dim, device)])
         g, h = net.g(table), net.h(table)
@@ -107,7 +100,7 @@ class ReplayAIRL(ReplayIRL):
         expert_from, agent_from = expert_index[expert_keep], agent_index[agent_keep]
         expert_logit = g[expert_next] + net.gamma * h[expert_next] - h[expert_from]
         agent_logit = g[agent_next] + net.gamma * h[agent_next] - h[agent_from]
-        current_log_prob, density = self.replay_density(policy, states, agent_t, agent_index)
+        current_log_prob, density = self.replay_density(policy, agent_t)
         density = density[agent_keep]
         expert_steps, agent_steps = kept_steps(expert_t, expert_keep), kept_steps(agent_t, agent_keep)
         loss, metrics = replay_irl_loss(

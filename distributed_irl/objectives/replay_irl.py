@@ -26,11 +26,16 @@ from distributed_irl.algos.reward_model import (
     episodes_to_tensors,
     feature_rmse,
     gradient_penalty,
+    unique_rows,
 )
 from distributed_irl.config import IRLConfig
 from distributed_irl.nets.policy import TanhGaussianPolicy
 from distributed_irl.objectives.base import Objective, Relabelling
 from distributed_irl.types import EpisodeBatch
+
+LOG_PROB_STEPS = 1024
+"""Replay steps at most that the `agent_log_prob_mean` diagnostic is taken at where the density does not need
+every step's log pi (`ReplayIRL.replay_density`)."""
 
 
 def expert_log_density(sigma_t: float, action_dim: int) -> float:
@@ -164,27 +169,35 @@ class ReplayIRL(Objective):
         irl = self.cfg.irl
         return 0.0 if irl.density == "none" else expert_log_density(irl.sigma_t, action_dim)
 
-    def replay_density(
-        self, policy: TanhGaussianPolicy, states: torch.Tensor, agent: EpisodeBatch, agent_index: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """log pi of the replayed actions under the current policy (no gradient), and the density term of the
-        replay steps' logits that `irl.density` names (the current policy's, the behaviour policy's, or 0)."""
+    def replay_density(self, policy: TanhGaussianPolicy, agent: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """log pi of replayed actions under the current policy (no gradient), and the density term of the replay
+        steps' logits that `irl.density` names (the current policy's, the behaviour policy's, or 0).
+
+        For the current density log pi is every step's, the net run once per distinct observation. For the others
+        it is only the `agent_log_prob_mean` diagnostic, taken at no more than `LOG_PROB_STEPS` steps evenly spread
+        (a neighbour observation repeats hardly any state, and the policy would run on every one)."""
+        density = self.cfg.irl.density
         with torch.no_grad():
-            current_log_prob = policy.log_prob(states, agent.action, obs_index=agent_index)
-        density = {
-            "current": current_log_prob,
-            "behaviour": agent.behaviour_log_prob,
-            "none": torch.zeros_like(current_log_prob),
-        }[self.cfg.irl.density]
-        return current_log_prob, density
+            if density == "current":
+                distinct, inverse = unique_rows(agent.obs.cpu().numpy())
+                states = torch.as_tensor(distinct).to(agent.obs.device)
+                index = torch.as_tensor(inverse).to(agent.obs.device)
+                current_log_prob = policy.log_prob(states, agent.action, obs_index=index)
+                return current_log_prob, current_log_prob
+            steps = torch.linspace(0, len(agent.obs) - 1, min(len(agent.obs), LOG_PROB_STEPS), device=agent.obs.device)
+            rows = steps.round().long()
+            current_log_prob = policy.log_prob(agent.obs[rows], agent.action[rows])
+        if density == "behaviour":
+            return current_log_prob, agent.behaviour_log_prob
+        return current_log_prob, torch.zeros_like(agent.behaviour_log_prob)
 
     def update(
         self, model: RewardModel, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
         irl = self.cfg.irl
         expert_t, agent_t = episodes_to_tensors(expert, model.device), episodes_to_tensors(agent, model.device)
-        expert_reward, agent_reward, states, agent_index = model.rewards(expert, agent)
-        current_log_prob, density = self.replay_density(policy, states, agent_t, agent_index)
+        expert_reward, agent_reward = model.rewards(expert, agent)
+        current_log_prob, density = self.replay_density(policy, agent_t)
         log_expert_density = self.log_expert_density(agent_t.action.shape[1])
         absorbing = model.net(absorbing_states(model.obs_dim, model.device)) if irl.absorbing else None
         loss, metrics = replay_irl_loss(
@@ -200,7 +213,7 @@ class ReplayIRL(Objective):
         )
         scale = mean_episode_length(len(expert_t.obs), expert_t.num_episodes, len(agent_t.obs), agent_t.num_episodes)
         loss = add_gradient_penalty(
-            loss, metrics, irl, model.net, (expert_t.obs,), (agent_t.obs,), scale, model.penalty_rng
+            loss, metrics, irl, model.net, (expert_t.obs,), (agent_t.obs[:, : model.obs_dim],), scale, model.penalty_rng
         )
         metrics["reward_lr"] = model.step(loss)
         metrics["feature_rmse"] = feature_rmse(expert_t.obs, agent_t.obs)

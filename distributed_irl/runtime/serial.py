@@ -21,7 +21,7 @@ import torch
 from distributed_irl.algos.device import check_devices
 from distributed_irl.components.builder import Builder
 from distributed_irl.components.rollout import RolloutWorker
-from distributed_irl.config import ExperimentConfig
+from distributed_irl.config import ExperimentConfig, training_scenes
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.demos import load_demos
 from distributed_irl.objectives import make_objective
@@ -185,10 +185,11 @@ def prepare_inputs(cfg: ExperimentConfig) -> None:
     Called before a run directory is made, so bad data fails with nothing written; afterwards every
     actor only reads the caches.
     """
-    load_scene(cfg.env.scene, cfg.data)
     build = Builder(cfg)
-    if build.objective.learns_reward or build.clones_demos:
-        load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+    for scene in training_scenes(cfg.env):
+        load_scene(scene, cfg.data)
+        if build.objective.learns_reward or build.clones_demos:
+            load_demos(scene, cfg.data, cfg.env, cfg.features)
 
 
 class Restored(NamedTuple):

@@ -7,7 +7,8 @@ import numpy as np
 from distributed_irl.config import ExperimentConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
-from distributed_irl.envs.demos import demos_cache_path, load_demos
+from distributed_irl.envs.demos import demos_cache_path, load_demos, load_expert_steps
+from distributed_irl.features.neighbours import NEIGHBOUR_DIM, OWN_DIM
 from distributed_irl.features.risk import feature_dim
 
 
@@ -72,3 +73,26 @@ def test_demos_with_a_goal_distance_block_are_cached_apart(experiment_cfg: Exper
         np.testing.assert_array_equal(expert[:, 80:].argmax(axis=1), np.searchsorted(edges, distance, "right"))
         np.testing.assert_array_equal(expert[:, 80:].sum(axis=1), 1.0)
     assert demos.episode(0)[-1, 80] == 1.0 and demos.reached_goal[0]
+
+
+def test_under_the_neighbour_observation_the_reward_sees_the_same_demos(experiment_cfg: ExperimentConfig) -> None:
+    """The demonstrations (the reward's) keep the risk features and their cache; the expert steps behaviour cloning
+    learns from carry the policy's neighbour observation of the same states."""
+    cfg = experiment_cfg
+    env_cfg = dataclasses.replace(cfg.env, observation="neighbours", num_neighbours=3)
+    assert demos_cache_path("students003", cfg.data, env_cfg, cfg.features) == demos_cache_path(
+        "students003", cfg.data, cfg.env, cfg.features
+    )
+    risk = load_demos("students003", cfg.data, cfg.env, cfg.features)
+    demos = load_demos("students003", cfg.data, env_cfg, cfg.features)
+    np.testing.assert_array_equal(demos.features, risk.features)
+    steps = load_expert_steps("students003", cfg.data, env_cfg, cfg.features)
+    plain = load_expert_steps("students003", cfg.data, cfg.env, cfg.features)
+    assert steps.obs.shape == (len(plain.obs), 80 + OWN_DIM + 3 * NEIGHBOUR_DIM)
+    np.testing.assert_array_equal(steps.obs[:, :80], plain.obs)
+    np.testing.assert_array_equal(steps.action, plain.action)
+    # Along its own path an expert is at its recorded speed: the own state's speed is the track's step over dt.
+    scene = load_scene("students003", cfg.data)
+    _, positions, _ = scene.track(0)
+    speeds = np.linalg.norm(np.diff(positions, axis=0), axis=1) / scene.dt
+    np.testing.assert_allclose(steps.obs[1 : len(speeds), 80 + 3], speeds[: len(speeds) - 1], rtol=1e-5)

@@ -37,7 +37,7 @@ class FeatureMatching(Objective):
     def update(
         self, model: RewardModel, expert: EpisodeBatch, agent: EpisodeBatch, policy: TanhGaussianPolicy
     ) -> dict[str, float]:
-        expert_reward, agent_reward, _, _ = model.rewards(expert, agent)
+        expert_reward, agent_reward = model.rewards(expert, agent)
         gap = expert_reward.mean() - agent_reward.mean()
         lr = model.step(-gap)
         return {"toy_reward_gap": float(gap.detach()), "reward_lr": lr}

@@ -72,6 +72,8 @@ def test_preset_schedule_steps_eight_envs_per_sac_update(tiny_cfg: Any) -> None:
         # The gradient penalty's draws come from a generator of its own, checkpointed with the reward model
         # (16 reward updates before the checkpoint at 100 after 50 warm-up steps).
         ("replay", ("irl.grad_penalty=10", "irl.spectral_norm=true", "train.warmup_steps=50")),
+        # The policy and critics encode the neighbours; the reward reads the risk features in front of them.
+        ("replay", ("env.observation=neighbours", "env.num_neighbours=3")),
     ],
 )
 def test_resume_continues_exactly_where_it_stopped(
@@ -106,7 +108,9 @@ def test_resume_continues_exactly_where_it_stopped(
     for name, tensor in a["reward"]["net"].items():
         torch.testing.assert_close(b["reward"]["net"][name], tensor, rtol=0, atol=0)
     assert [m["iteration"] for m in read_metrics(run_dir)] == [50, 100, 150, 200, 250, 300]  # nothing logged twice
-    if regularisers:  # the penalty was logged, and the resumed run drew what the straight one did
+    if (
+        "irl.grad_penalty=10" in regularisers
+    ):  # the penalty was logged, and the resumed run drew what the straight one did
         assert resumed["reward_grad_penalty"] == straight["reward_grad_penalty"] > 0
         assert torch.equal(b["reward"]["penalty_rng"], a["reward"]["penalty_rng"])
 

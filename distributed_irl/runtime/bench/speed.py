@@ -18,6 +18,7 @@ from distributed_irl.config import EnvConfig, ExperimentConfig, SACConfig
 from distributed_irl.data.scenes import load_scene
 from distributed_irl.envs.crowd_nav import CrowdNavEnv
 from distributed_irl.envs.crowd_nav_vec import CrowdNavVectorEnv
+from distributed_irl.features.neighbours import observation_layout
 
 
 @contextlib.contextmanager
@@ -170,13 +171,20 @@ def plain_sac_update(obs_dim: int, cfg: SACConfig, seed: int) -> Callable[[Any],
 
 
 def _demo_batch(cfg: ExperimentConfig) -> tuple[Any, Any]:
-    """The demonstrations of `cfg.env.scene` and a SAC batch of `sac.batch_size` of their states, random
-    actions and rewards (an update's cost does not depend on the values)."""
-    from distributed_irl.envs.demos import load_demos
+    """The demonstrations of `cfg.env.scene` as the policy observes them (`env.observation`: the risk features, or
+    with the neighbour block after them) and a SAC batch of `sac.batch_size` of their states, random actions and
+    rewards (an update's cost does not depend on the values)."""
+    from distributed_irl.envs.demos import compute_demos, load_demos
+    from distributed_irl.envs.simulator import CrowdCore
     from distributed_irl.types import TransitionBatch
 
     rng = np.random.default_rng(cfg.seed)
     demos = load_demos(cfg.env.scene, cfg.data, cfg.env, cfg.features)
+    if cfg.env.observation != "risk":
+        core = CrowdCore(
+            load_scene(cfg.env.scene, cfg.data), dataclasses.replace(cfg.env, crowd="replay"), cfg.features
+        )
+        demos = compute_demos(core, cfg.env.max_steps)
     size = cfg.sac.batch_size
     rows = rng.integers(len(demos.features) - 1, size=size)
     batch = TransitionBatch(
@@ -216,7 +224,7 @@ def sac_update_rate(cfg: ExperimentConfig, seconds: float = 5.0) -> float:
     with one_core():
         torch.set_num_threads(1)
         demos, batch = _demo_batch(cfg)
-        sac = SAC(demos.features.shape[1], 2, cfg.sac, seed=cfg.seed)
+        sac = SAC(observation_layout(cfg.env, cfg.features), 2, cfg.sac, seed=cfg.seed)
         return _rate(lambda: sac.update(batch), seconds)
 
 
@@ -228,7 +236,8 @@ def sac_update_flops(cfg: ExperimentConfig) -> int:
     from distributed_irl.algos.sac import SAC
 
     demos, batch = _demo_batch(cfg)
-    sac = SAC(demos.features.shape[1], 2, dataclasses.replace(cfg.sac, precision="fp32"), seed=cfg.seed)
+    layout = observation_layout(cfg.env, cfg.features)
+    sac = SAC(layout, 2, dataclasses.replace(cfg.sac, precision="fp32"), seed=cfg.seed)
     sac.update(batch)  # the optimisers' state exists from the second update on, as in training
     with FlopCounterMode(display=False) as counter:
         sac.update(batch)
@@ -274,7 +283,7 @@ def _reward_update_rate(
     from distributed_irl.algos.reward_model import RewardModel
     from distributed_irl.objectives.replay_irl import ReplayIRL
 
-    reward = RewardModel(demos.features.shape[1], cfg.irl, seed=cfg.seed)
+    reward = RewardModel(observation_layout(cfg.env, cfg.features).risk_dim, cfg.irl, seed=cfg.seed)
     objective = ReplayIRL(cfg)
     expert = demos.sample_episodes(cfg.irl.num_expert_episodes, rng)
     agent = demos.sample_episodes(cfg.irl.num_agent_episodes, rng)
@@ -292,15 +301,15 @@ def _bench_learner(cfg: ExperimentConfig, seconds: float) -> dict[str, Any]:
     cfg = on_device(cfg, "cpu")
     rng = np.random.default_rng(cfg.seed)
     demos, batch = _demo_batch(cfg)
-    obs_dim = demos.features.shape[1]
-    plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
+    layout = observation_layout(cfg.env, cfg.features)
+    plain = plain_sac_update(layout.dim, cfg.sac, cfg.seed)
     tensor_batch = to_tensor_batch(batch)
     plain_rate = _rate(lambda: plain(tensor_batch), seconds)
     sac_rates = {}
     for precision in ("fp32", "bf16"):
         with warnings.catch_warnings():  # measuring bf16 where it is slow is the point
             warnings.simplefilter("ignore")
-            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision, compile="none"), seed=cfg.seed)
+            sac = SAC(layout, 2, dataclasses.replace(cfg.sac, precision=precision, compile="none"), seed=cfg.seed)
         sac_rates[precision] = _rate(functools.partial(sac.update, batch), seconds)
     configured = cfg.sac.precision
     flops = sac_update_flops(cfg)
@@ -358,14 +367,14 @@ def _bench_learner_gpu(cfg: ExperimentConfig, seconds: float, device: Any) -> di
     cfg = on_device(cfg, str(device))
     rng = np.random.default_rng(cfg.seed)
     demos, batch = _demo_batch(cfg)
-    obs_dim = demos.features.shape[1]
+    layout = observation_layout(cfg.env, cfg.features)
     rates: dict[str, float] = {}
     for precision in ("fp32", "bf16"):
         for name, mode in COMPILE_MODES.items():
-            sac = SAC(obs_dim, 2, dataclasses.replace(cfg.sac, precision=precision, compile=mode), seed=cfg.seed)
+            sac = SAC(layout, 2, dataclasses.replace(cfg.sac, precision=precision, compile=mode), seed=cfg.seed)
             rates[f"sac_{precision}_{name}_updates_per_s"] = _rate(functools.partial(sac.update, batch), seconds, 5)
     with torch.device(device):
-        plain = plain_sac_update(obs_dim, cfg.sac, cfg.seed)
+        plain = plain_sac_update(layout.dim, cfg.sac, cfg.seed)
     tensor_batch = to_tensor_batch(batch, device)
     plain_rate = _rate(lambda: plain(tensor_batch), seconds)  # its metrics' .item() wait for the GPU
     reward_rate, reward_steps = _reward_update_rate(cfg, demos, rng, sac.policy, seconds)
@@ -649,12 +658,10 @@ def _bench_deploy(cfg: ExperimentConfig, num_people: int, seconds: float) -> dic
     import torch
 
     from distributed_irl.deploy import DeployConstants, Navigator, onnx_policy_bytes
-    from distributed_irl.features.risk import feature_dim
     from distributed_irl.nets.policy import TanhGaussianPolicy
 
     torch.manual_seed(cfg.seed)
-    sac = cfg.sac
-    policy = TanhGaussianPolicy(feature_dim(cfg.features), 2, sac.hidden_sizes, sac.log_std_min, sac.log_std_max)
+    policy = TanhGaussianPolicy.from_config(observation_layout(cfg.env, cfg.features), cfg.sac)
     constants = DeployConstants.from_config(cfg)
     rng = np.random.default_rng(cfg.seed)
     radius = 6.0 * np.sqrt(rng.random(num_people))
