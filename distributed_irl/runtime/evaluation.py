@@ -21,7 +21,7 @@ import pyarrow.compute as pc
 import ray
 from tqdm import tqdm
 
-from distributed_irl.config import ExperimentConfig, config_to_dict
+from distributed_irl.config import EnvConfig, ExperimentConfig, config_to_dict
 from distributed_irl.eval.evaluate import (
     REFERENCES,
     Evaluator,
@@ -52,11 +52,13 @@ class _Run(NamedTuple):
     checkpoint: Path
     policy: PolicySpec
     env_key: str
-    """Runs with the same env, feature, data and baselines config share the references and one actor pool."""
+    """Runs whose evaluation envs are configured alike (`_evaluation_keys`) share one actor pool."""
+    reference_key: str
+    """Runs whose references see the same envs (the same, whatever the policy observes) share the references."""
 
 
 _Group = tuple[str, int | str, str]
-"""What a task evaluates: (env key, run index or a reference's name, scene)."""
+"""What a task evaluates: (a run's env key and its index, or a reference key and the reference's name; scene)."""
 
 _Task = tuple[_Group, np.ndarray]
 """A group and a chunk of its pedestrians."""
@@ -98,18 +100,21 @@ def _evaluate(
     """Evaluate every run (see `evaluate_runs`) and write its eval folder; the summaries in order."""
     runs = [_load_run(run_dir, scenes, checkpoint, crowd) for run_dir in run_dirs]
     first_cfg = runs[0].cfg
+    workers = num_workers or first_cfg.runtime.num_rollout_workers
     started = connect(first_cfg, mode)
+    joined: dict[_Group, dict[str, np.ndarray]] = {}
     try:
-        pools = _start_pools(runs, scenes, num_workers or first_cfg.runtime.num_rollout_workers)
-        tasks = _tasks(runs, pools, scenes)
-        results = _run_tasks(runs, pools, tasks, progress)
-        for pool in pools.values():
+        # One pool at a time: pools of every env key at once could ask for more CPUs than Ray has, and the
+        # actors it cannot place would never run their tasks.
+        for key in dict.fromkeys(run.env_key for run in runs):
+            pool = _start_pool(next(run for run in runs if run.env_key == key), scenes, workers)
+            tasks = _tasks(runs, key, ray.get(pool[0].num_pedestrians.remote()), scenes)
+            joined.update(_join_chunks(tasks, _run_tasks(runs, pool, tasks, progress)))
             for actor in pool:
                 ray.kill(actor)
     finally:
         if started:
             ray.shutdown()
-    joined = _join_chunks(tasks, results)
     summaries = []
     for index, run in enumerate(runs):
         tables, summary = _run_evaluation(index, run, scenes, joined, crowd)
@@ -127,22 +132,34 @@ def _load_run(run_dir: Path, scenes: list[str], checkpoint: str | None, crowd: s
         raise KeyError(f"unknown scene {unknown[0]!r}; configured scenes: {', '.join(cfg.data.scenes)}")
     folder = checkpoint_folder(run_dir, checkpoint)
     _, policy = load_policy(run_dir, folder)
-    env_key = json.dumps([config_to_dict(c) for c in (cfg.env, cfg.features, cfg.data, cfg.baselines)], sort_keys=True)
-    return _Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), env_key)
+    return _Run(run_dir, cfg, folder, PolicySpec(cfg.sac, numpy_state_dict(policy)), *_evaluation_keys(cfg))
 
 
-def _start_pools(runs: list[_Run], scenes: list[str], workers: int) -> dict[str, list[Any]]:
-    """`workers` Evaluator actors per distinct env key, built from the first run with that key."""
-    pools: dict[str, list[Any]] = {}
-    for run in runs:
-        if run.env_key not in pools:
-            cfg = run.cfg
-            args = (plugins(cfg.train.algo, cfg.env.crowd), cfg.env, cfg.features, cfg.data, scenes)
-            options = {"num_cpus": cfg.runtime.worker_cpus}
-            pools[run.env_key] = [
-                start_actor(_Evaluator, options, *args, cfg.train.torch_threads, cfg.baselines) for _ in range(workers)
-            ]
-    return pools
+def _evaluation_keys(cfg: ExperimentConfig) -> tuple[str, str]:
+    """(env key, reference key) of a run: its env, feature, data and baselines config as evaluation reads them,
+    without what only its training reads (its scenes, the social-force share, the end at a collision); the
+    reference key without the observation too, which the baselines and the ground truth do not read."""
+    defaults = EnvConfig()
+    env = dataclasses.replace(
+        cfg.env,
+        scene=defaults.scene,
+        scenes=defaults.scenes,
+        social_force_share=defaults.social_force_share,
+        end_on_collision=defaults.end_on_collision,
+    )
+    seen = dataclasses.replace(env, observation=defaults.observation, num_neighbours=defaults.num_neighbours)
+    return tuple(  # type: ignore[return-value]
+        json.dumps([config_to_dict(c) for c in (e, cfg.features, cfg.data, cfg.baselines)], sort_keys=True)
+        for e in (env, seen)
+    )
+
+
+def _start_pool(run: _Run, scenes: list[str], workers: int) -> list[Any]:
+    """`workers` Evaluator actors for the runs of `run`'s env key, built from its config."""
+    cfg = run.cfg
+    args = (plugins(cfg.train.algo, cfg.env.crowd), cfg.env, cfg.features, cfg.data, scenes)
+    options = {"num_cpus": cfg.runtime.worker_cpus}
+    return [start_actor(_Evaluator, options, *args, cfg.train.torch_threads, cfg.baselines) for _ in range(workers)]
 
 
 class _Evaluator(Evaluator):
@@ -154,29 +171,29 @@ class _Evaluator(Evaluator):
         super().__init__(*args)
 
 
-def _tasks(runs: list[_Run], pools: dict[str, list[Any]], scenes: list[str]) -> list[_Task]:
-    """Every pedestrian of every scene, for the references and each run of each pool, in chunks."""
-    sizes = {key: ray.get(pool[0].num_pedestrians.remote()) for key, pool in pools.items()}
+def _tasks(runs: list[_Run], key: str, sizes: dict[str, int], scenes: list[str]) -> list[_Task]:
+    """Every pedestrian of every scene (`sizes`: each scene's count), in chunks, for each run of env key `key` and
+    for the references of each reference key whose first run has this env key (the references once per key)."""
+    first = {run.reference_key: run.env_key for run in reversed(runs)}
+    groups: list[tuple[str, int | str]] = [
+        (ref, name) for ref, env in first.items() if env == key for name in REFERENCES
+    ]
+    groups += [(key, index) for index, run in enumerate(runs) if run.env_key == key]
     tasks: list[_Task] = []
-    for key in pools:
-        sources: list[int | str] = [*REFERENCES, *(i for i, run in enumerate(runs) if run.env_key == key)]
-        for index in sources:
-            for scene in scenes:
-                everyone = np.arange(sizes[key][scene])
-                tasks.extend(
-                    ((key, index, scene), chunk)
-                    for chunk in np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
-                )
+    for group_key, who in groups:
+        for scene in scenes:
+            everyone = np.arange(sizes[scene])
+            chunks = np.array_split(everyone, -(-len(everyone) // CHUNK_EPISODES))
+            tasks.extend(((group_key, who, scene), chunk) for chunk in chunks)
     return tasks
 
 
 def _run_tasks(
-    runs: list[_Run], pools: dict[str, list[Any]], tasks: list[_Task], progress: bool
+    runs: list[_Run], pool: list[Any], tasks: list[_Task], progress: bool
 ) -> dict[int, dict[str, np.ndarray]]:
-    """Each task's result by its number, the tasks spread round-robin over their pool's actors."""
+    """Each task's result by its number, the tasks spread round-robin over the pool's actors."""
     pending: dict[Any, int] = {}
-    for number, ((key, index, scene), chunk) in enumerate(tasks):
-        pool = pools[key]
+    for number, ((_, index, scene), chunk) in enumerate(tasks):
         spec = index if isinstance(index, str) else runs[index].policy
         pending[pool[number % len(pool)].evaluate.remote(scene, chunk, spec)] = number
     results: dict[int, dict[str, np.ndarray]] = {}
@@ -218,7 +235,7 @@ def _run_evaluation(
     for scene in scenes:
         evaluated: list[tuple[str, int | str]] = [(run.cfg.train.algo, index), *((name, name) for name in REFERENCES)]
         for method, who in evaluated:
-            columns = joined[(run.env_key, who, scene)]
+            columns = joined[(run.reference_key if isinstance(who, str) else run.env_key, who, scene)]
             tables.append(
                 metrics_table(
                     columns,

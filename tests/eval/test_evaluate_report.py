@@ -15,11 +15,12 @@ import pyarrow.parquet as pq
 import pytest
 
 from distributed_irl.cli import main
+from distributed_irl.config import load_config
 from distributed_irl.envs.rollouts import OUTCOMES
 from distributed_irl.eval.ablation import write_ablation
 from distributed_irl.eval.evaluate import GROUND_TRUTH, REFERENCES
 from distributed_irl.eval.report import write_report
-from distributed_irl.runtime.evaluation import evaluate_runs
+from distributed_irl.runtime.evaluation import _evaluation_keys, evaluate_runs
 from distributed_irl.runtime.serial import train_serial
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,15 +29,22 @@ SCENE = "students003"
 
 @pytest.fixture
 def trained_runs(tiny_cfg: Any) -> list[Path]:
-    """Two seeds of ReplayIRL and one of SAC, each trained for a few hundred iterations."""
+    """Two seeds of ReplayIRL and one of SAC, each trained for a few hundred iterations, and one ReplayIRL run
+    whose policy sees the neighbour observation."""
     runs = []
-    for algo, seed in (("replay_irl", 0), ("replay_irl", 1), ("sac_handcrafted", 0)):
+    for algo, seed, observation in (
+        ("replay_irl", 0, "risk"),
+        ("replay_irl", 1, "risk"),
+        ("sac_handcrafted", 0, "risk"),
+        ("replay_irl", 0, "neighbours"),
+    ):
         cfg = tiny_cfg(
             "train.iterations=250",
             "train.log_every=50",
             f"train.algo={algo}",
             f"seed={seed}",
-            f"train.name={algo}-s{seed}",
+            f"env.observation={observation}",
+            f"train.name={algo}-{observation}-s{seed}",
         )
         run_dir, _ = train_serial(cfg, progress=False)
         runs.append(run_dir)
@@ -49,7 +57,7 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
     ray_local: Any, trained_runs: list[Path], tmp_path: Path
 ) -> None:
     summaries = evaluate_runs(trained_runs, [SCENE], num_workers=2, progress=False)
-    assert [s["algo"] for s in summaries] == ["replay_irl", "replay_irl", "sac_handcrafted"]
+    assert [s["algo"] for s in summaries] == ["replay_irl", "replay_irl", "sac_handcrafted", "replay_irl"]
     ground_truth = None
     for run_dir, summary in zip(trained_runs, summaries, strict=True):
         table = pq.read_table(run_dir / "eval" / "episodes.parquet").to_pandas()
@@ -65,7 +73,8 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
             means.loc["social_force_robot", "collisions_by_agent"] < means.loc["straight_walk", "collisions_by_agent"]
         )
         gt = table[table["method"] == GROUND_TRUTH].sort_values("pedestrian")
-        # The ground truth is the same replay for every run, and it follows the true path.
+        # The ground truth is the same replay for every run (the references are evaluated once for the runs of
+        # both observations), and it follows the true path.
         if ground_truth is None:
             ground_truth = gt
         np.testing.assert_array_equal(gt["intimate_intrusions"], ground_truth["intimate_intrusions"])
@@ -100,7 +109,8 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
         assert (out / figure).stat().st_size > 1000
         assert f"]({figure})" in markdown
     assert report["summary"][SCENE]["replay_irl"]["metrics"]["success"]["num_seeds"] == 2
-    assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", *REFERENCES}
+    assert set(report["summary"][SCENE]) == {"replay_irl", "sac_handcrafted", "replay_irl+neighbours", *REFERENCES}
+    assert "| ReplayIRL, neighbours |" in markdown  # a method of its own beside the paper's observation
     assert "| straight walk (baseline) |" in markdown and "| social-force robot (baseline) |" in markdown
     assert "| students003 | success:" in markdown
     assert "How the episodes ended" in markdown
@@ -108,16 +118,17 @@ def test_evaluate_covers_every_pedestrian_once_and_report_writes_every_figure(
     assert "| ReplayIRL | social force |" in markdown and "| ReplayIRL | replay |" in markdown
 
     # The two ReplayIRL seeds are one variant of the ablation table, the SAC run another.
-    ablation = write_ablation(trained_runs, tmp_path / "ablation", SCENE)
+    ablation = write_ablation(trained_runs[:3], tmp_path / "ablation", SCENE)
     variants = ablation["variants"]
-    assert list(variants) == ["replay_irl", "sac_handcrafted"] and variants["replay_irl"]["seeds"] == 2
-    assert variants["replay_irl"]["config"]["train.algo"] == "replay_irl"  # the key in which they differ
+    first = "replay_irl-risk"
+    assert list(variants) == [first, "sac_handcrafted-risk"] and variants[first]["seeds"] == 2
+    assert variants[first]["config"]["train.algo"] == "replay_irl"  # the key in which they differ
     success = [summary["scenes"][SCENE]["replay_irl"]["success"] for summary in summaries[:2]]
-    assert variants["replay_irl"]["metrics"]["success"]["mean"] == pytest.approx(np.mean(success))
-    outcomes = sum(variants["replay_irl"]["metrics"][f"outcome_{o}"]["mean"] for o in OUTCOMES)
+    assert variants[first]["metrics"]["success"]["mean"] == pytest.approx(np.mean(success))
+    outcomes = sum(variants[first]["metrics"][f"outcome_{o}"]["mean"] for o in OUTCOMES)
     assert outcomes == pytest.approx(1.0)
     assert (tmp_path / "ablation" / "success.png").stat().st_size > 1000
-    assert "| replay_irl | 2 |" in (tmp_path / "ablation" / "ablation.md").read_text()
+    assert f"| {first} | 2 |" in (tmp_path / "ablation" / "ablation.md").read_text()
 
 
 def test_evaluate_and_report_refuse_unfit_runs(
@@ -234,3 +245,16 @@ def test_reproduce_run_again_redoes_nothing(smoke_reproduction: tuple[Path, subp
     assert again.returncode == 0, again.stderr[-2000:]
     assert (out / "runs" / "replay_irl-s0" / "checkpoints" / "latest").read_text().strip() == "iter-000000400"
     assert len(kept) >= 8 * 3 and {path: path.stat().st_mtime_ns for path in kept} == stamps
+
+
+def test_runs_of_both_observations_share_the_references_and_their_training_scenes_do_not_matter(
+    experiment_cfg: Any,
+) -> None:
+    def keys(*overrides: str) -> tuple[str, str]:
+        return _evaluation_keys(dataclasses.replace(load_config(None, list(overrides)), data=experiment_cfg.data))
+
+    plain = keys()
+    neighbours = keys("env.observation=neighbours")
+    assert neighbours[0] != plain[0] and neighbours[1] == plain[1]  # its own actors, the same references
+    assert keys("env.scenes=[students001, zara02]", "env.social_force_share=1") == plain  # training only
+    assert keys("env.max_steps=200")[1] != plain[1]  # what the references see
