@@ -272,8 +272,9 @@ def test_the_wheel_installs_and_runs_outside_the_clone(tmp_path: Path) -> None:
         assert Path(where.strip()).is_relative_to(venv)  # the wheel's copy, not the clone's
         scenes = json.loads(_run([cli, "data", "prepare", "--json"], work, env))
         cache = tmp_path / "xdg" / "distributed-irl"
-        assert [s["scene"] for s in scenes] == ["students001", "students003", "zara"]
-        assert len(list((cache / "scenes").glob("*.parquet"))) == 3
+        names = ["students001", "students003", "zara", "zara01", "zara02", "zara03"]
+        assert [s["scene"] for s in scenes] == names
+        assert len(list((cache / "scenes").glob("*.parquet"))) == len(names)
         (demos,) = json.loads(_run([cli, "data", "demos", "--scene", "students001", "--json"], work, env))
         assert demos["episodes"] > 0 and Path(demos["path"]).is_relative_to(cache)
 
