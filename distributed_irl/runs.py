@@ -265,8 +265,9 @@ def check_shapes(expected: dict[str, torch.Tensor], saved: Any, where: str, key:
 
 
 def method_name(cfg: ExperimentConfig) -> str:
-    """The name a run's method goes by in reports: `train.algo`, followed by `+neighbours` for a policy of the
-    neighbour observation (`env.observation`), so that the two observations of one objective stay apart."""
+    """The name a run's method goes by in reports: `train.algo`, followed by `+<env.observation>` where the policy
+    does not observe the risk features alone (`replay_irl+neighbours`), so the observations of one objective
+    stay apart."""
     algo = cfg.train.algo
     return algo if cfg.env.observation == "risk" else f"{algo}+{cfg.env.observation}"
 

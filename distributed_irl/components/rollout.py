@@ -182,6 +182,7 @@ class RolloutWorker:
         if weights is not None:
             self.set_weights(weights)
         cores = self.env.scene_cores
+        # One scene draws no scene, so a one-scene run's roll-outs are those of its rollout_rng as before.
         core = cores[int(self.rollout_rng.integers(len(cores)))] if len(cores) > 1 else cores[0]
         pedestrians = self.rollout_rng.integers(core.scene.num_pedestrians, size=num_episodes)
         return run_episodes(core, pedestrians, episode_actor(core, self.policy))

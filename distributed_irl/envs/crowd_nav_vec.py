@@ -178,6 +178,9 @@ class CrowdNavVectorEnv(VectorEnv):
         out = {}
         for name, array in crowd.items():
             target = self._shapes[name]
+            if array.shape[1:] == target:  # one scene, or the widest: no copy
+                out[name] = array
+                continue
             out[name] = np.pad(array, [(0, 0)] + [(0, t - n) for t, n in zip(target, array.shape[1:], strict=True)])
         return out
 
@@ -205,6 +208,8 @@ class CrowdNavVectorEnv(VectorEnv):
 
     def _reset_slots(self, slots: np.ndarray, pedestrians: np.ndarray) -> tuple[CrowdState, Observation]:
         """Fresh episodes in `slots` (ascending), replacing `pedestrians`, each in its slot's scene and crowd."""
+        if len(self.cores) == 1:
+            return self.cores[0].reset(pedestrians)
         results = []
         for index, rows in self._groups(slots):
             state, obs = self.cores[index].reset(pedestrians[rows])
@@ -215,6 +220,8 @@ class CrowdNavVectorEnv(VectorEnv):
     def _step_slots(self, state: CrowdState, actions: np.ndarray) -> tuple[CrowdState, Observation]:
         """One step of every slot, each group by its own core."""
         actions = np.asarray(actions)
+        if len(self.cores) == 1:  # one core moves every slot: the batch is its own
+            return self.cores[0].step(state, actions)
         results = []
         for index, rows in self._groups(np.arange(self.num_envs)):
             before = select(state, rows)

@@ -215,14 +215,11 @@ def training_demos(
     parts = [load_demos(scene, data_cfg, env_cfg, features_cfg) for scene in scenes]
     if len(parts) == 1:
         return parts[0]
-    starts = np.cumsum([0] + [len(part.features) for part in parts[:-1]])
+    lengths = np.concatenate([np.diff(part.episode_offsets) for part in parts])
     return ExpertDemos(
         scene="+".join(scenes),
         features=np.concatenate([part.features for part in parts]),
-        episode_offsets=np.concatenate(
-            [part.episode_offsets[:-1] + start for part, start in zip(parts, starts, strict=True)]
-            + [[starts[-1] + len(parts[-1].features)]]
-        ),
+        episode_offsets=np.concatenate([[0], np.cumsum(lengths)]),
         pedestrians=np.concatenate([part.pedestrians for part in parts]),
         reached_goal=np.concatenate([part.reached_goal for part in parts]),
     )
