@@ -50,32 +50,11 @@ def effect(option: dict[str, Any], default: dict[str, Any]) -> Effect:
     return Effect(mean=float(option["mean"]) - float(default["mean"]), se=se)
 
 
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    """Spearman's rank correlation (average ranks for ties); NaN when either side is constant."""
-    ra, rb = stats.rankdata(a), stats.rankdata(b)
-    if np.std(ra) == 0 or np.std(rb) == 0:
+def _rank_correlation(method: Any, a: np.ndarray, b: np.ndarray) -> float:
+    """scipy's `spearmanr` or `kendalltau` (tau-b, ties corrected); NaN where either side is constant."""
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
-    return float(np.corrcoef(ra, rb)[0, 1])
-
-
-def kendall_tau_b(a: np.ndarray, b: np.ndarray) -> float:
-    """Kendall's tau-b: concordant minus discordant pairs, corrected for ties."""
-    concordant = discordant = ties_a = ties_b = 0
-    for i in range(len(a)):
-        for j in range(i + 1, len(a)):
-            sa, sb = np.sign(a[i] - a[j]), np.sign(b[i] - b[j])
-            if sa == 0 and sb == 0:
-                continue
-            if sa == 0:
-                ties_a += 1
-            elif sb == 0:
-                ties_b += 1
-            elif sa == sb:
-                concordant += 1
-            else:
-                discordant += 1
-    denominator = np.sqrt((concordant + discordant + ties_a) * (concordant + discordant + ties_b))
-    return float((concordant - discordant) / denominator) if denominator > 0 else float("nan")
+    return float(method(a, b).statistic)
 
 
 def rank_agreement(cheap: dict[str, Effect], full: dict[str, Effect]) -> dict[str, Any]:
@@ -94,8 +73,8 @@ def rank_agreement(cheap: dict[str, Effect], full: dict[str, Effect]) -> dict[st
     same_side = [o for o in separated if np.sign(cheap[o].mean) == full[o].verdict]
     return {
         "options": options,
-        "spearman": spearman(a, b),
-        "kendall_tau_b": kendall_tau_b(a, b),
+        "spearman": _rank_correlation(stats.spearmanr, a, b),
+        "kendall_tau_b": _rank_correlation(stats.kendalltau, a, b),
         "separated_by_full": separated,
         "same_side": same_side,
         "also_separated": [o for o in same_side if cheap[o].verdict == full[o].verdict],

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from distributed_irl.eval.agreement import Effect, effect, kendall_tau_b, rank_agreement, spearman
+from distributed_irl.eval.agreement import Effect, effect, rank_agreement
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -34,20 +34,28 @@ def test_verdict_needs_a_spread():
     assert math.isnan(effect(one_seed, {"mean": 0.4, "ci95": 0.1, "num_seeds": 3}).se)
 
 
+def _correlations(a, b) -> tuple[float, float]:
+    """rank_agreement's Spearman and Kendall tau-b of two effect lists (spreads irrelevant to them)."""
+    result = rank_agreement(
+        {str(k): Effect(float(x), 1.0) for k, x in enumerate(a)},
+        {str(k): Effect(float(y), 1.0) for k, y in enumerate(b)},
+    )
+    return result["spearman"], result["kendall_tau_b"]
+
+
 def test_rank_statistics_on_known_orders():
     a = np.array([1.0, 2.0, 3.0, 4.0])
-    assert spearman(a, a * 10) == pytest.approx(1.0)
-    assert spearman(a, -a) == pytest.approx(-1.0)
-    assert kendall_tau_b(a, a**3) == pytest.approx(1.0)
-    assert kendall_tau_b(a, -a) == pytest.approx(-1.0)
+    assert _correlations(a, a * 10)[0] == pytest.approx(1.0)
+    assert _correlations(a, -a)[0] == pytest.approx(-1.0)
+    assert _correlations(a, a**3)[1] == pytest.approx(1.0)
+    assert _correlations(a, -a)[1] == pytest.approx(-1.0)
     # one swapped neighbour pair of 4: 5 concordant, 1 discordant pair
     swapped = np.array([1.0, 3.0, 2.0, 4.0])
-    assert kendall_tau_b(a, swapped) == pytest.approx(4 / 6)
-    assert spearman(a, swapped) == pytest.approx(0.8)
-    assert kendall_tau_b(a, swapped) == pytest.approx(stats.kendalltau(a, swapped).statistic)
+    assert _correlations(a, swapped) == pytest.approx((0.8, 4 / 6))
+    # ties: tau-b's correction, (concordant - discordant) / sqrt((n0 - n1)(n0 - n2)) = 5 / sqrt(6 * 5)
     ties = np.array([1.0, 1.0, 2.0, 3.0])
-    assert kendall_tau_b(a, ties) == pytest.approx(stats.kendalltau(a, ties).statistic)
-    assert math.isnan(spearman(a, np.ones(4)))
+    assert _correlations(a, ties)[1] == pytest.approx(5 / np.sqrt(30))
+    assert all(math.isnan(c) for c in _correlations(a, np.ones(4)))
 
 
 def test_rank_agreement_counts_sides_separations_and_false_alarms():
