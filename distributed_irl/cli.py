@@ -355,15 +355,16 @@ def _print_bench(result: dict[str, Any], as_json: bool, text: Callable[[dict[str
 
 
 def cmd_bench_faults(args: argparse.Namespace) -> None:
-    from distributed_irl.runtime.bench.faults import bench_faults
+    from distributed_irl.runtime.bench.faults import bench_faults, default_iterations
 
     cfg = _config(args)
+    iterations = args.iterations or default_iterations(cfg)
     # Checkpoints often enough that the driver's kill has one to resume from; a metrics line per 1 %.
     train = dataclasses.replace(
         cfg.train,
-        iterations=args.iterations,
-        checkpoint_every=max(1, args.iterations // 10),
-        log_every=max(1, args.iterations // 100),
+        iterations=iterations,
+        checkpoint_every=max(1, iterations // 10),
+        log_every=max(1, iterations // 100),
         name=None,
     )
     result = bench_faults(dataclasses.replace(cfg, train=train), every_s=args.every_seconds)
@@ -372,13 +373,19 @@ def cmd_bench_faults(args: argparse.Namespace) -> None:
 
 def _faults_text(result: dict[str, Any]) -> str:
     periodic = result["worker_killed_periodically"]
-    lines = [
-        f"unfaulted: {result['clean']['wall_s']} s, completed {result['clean']['completed']}",
-        f"a worker killed every {periodic['every_s']:g} s ({periodic['kills']} kills of {periodic['kills_wanted']}"
-        f" wanted, {periodic['replacements']} workers replaced): {periodic['wall_s']} s,"
-        f" slowdown {periodic['slowdown']:+.1%}, completed {periodic['completed']},"
-        f" {periodic['lost_transitions_per_kill']} transitions lost per kill (a chunk: {result['chunk_transitions']})",
-    ]
+    clean = result["clean"]
+    lines = [f"{result['iterations']} iterations; unfaulted: {clean['wall_s']} s, completed {clean['completed']}"]
+    if "skipped" in periodic:
+        lines.append(f"no worker killed periodically: {periodic['skipped']}")
+    else:
+        lines.append(
+            f"a worker killed every {periodic['every_s']:g} s ({periodic['kills']} kills of {periodic['kills_wanted']}"
+            f" wanted, {periodic['replacements']} workers replaced): {periodic['wall_s']} s,"
+            f" slowdown {periodic['slowdown']:+.1%}, completed {periodic['completed']},"
+            f" {periodic['lost_transitions_per_kill']} transitions lost per kill"
+            f" (a chunk: {result['chunk_transitions']})"
+        )
+    lines += [f"  {fault}: not applicable ({why})" for fault, why in result["faults_not_applicable"].items()]
     for f in result["faults"]:
         lines.append(
             f"  {f['fault']}: survived {f['survived']}, recovered in {f.get('recovery_s')} s,"
@@ -824,7 +831,10 @@ def _add_bench(commands: _Commands) -> None:
         "faults", help="local-mode trainings under SIGKILLs of each actor and of the driver: recovery and cost"
     )
     bench_faults.add_argument(
-        "--iterations", type=_POSITIVE_INT, default=6000, help="budget of each run (default 6000)"
+        "--iterations",
+        type=_POSITIVE_INT,
+        default=None,
+        help="budget of each run (default: 6000, or as many as pay for 6,000 SAC updates where fewer do)",
     )
     bench_faults.add_argument(
         "--every-seconds",

@@ -11,7 +11,7 @@
 set -euo pipefail
 
 repeats=3
-iterations=6000
+iterations=""  # bench faults' default: 6000, or as many as pay for 6,000 SAC updates where fewer do
 out=""
 configs=()
 usage="usage: $0 [--repeats N] [--iterations N] [--out DIR] [CONFIG ...]"
@@ -26,7 +26,7 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 [[ "$repeats" =~ ^[1-9][0-9]*$ ]] || { echo "$0: error: --repeats must be a positive integer, got '$repeats'" >&2; exit 2; }
-[[ "$iterations" =~ ^[1-9][0-9]*$ ]] || { echo "$0: error: --iterations must be a positive integer, got '$iterations'" >&2; exit 2; }
+[[ -z "$iterations" || "$iterations" =~ ^[1-9][0-9]*$ ]] || { echo "$0: error: --iterations must be a positive integer, got '$iterations'" >&2; exit 2; }
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cli="${DISTRIBUTED_IRL:-$repo/.venv/bin/distributed-irl}"
@@ -45,7 +45,7 @@ for config in "${configs[@]}"; do
     for ((k = 1; k <= repeats; k++)); do
         result="$out/$name-$k.json"
         echo "bench faults: $config, run $k of $repeats"
-        if ! "$cli" bench faults --config "$config" --iterations "$iterations" --json > "$result" 2> "$out/$name-$k.log"; then
+        if ! "$cli" bench faults --config "$config" ${iterations:+--iterations "$iterations"} --json > "$result" 2> "$out/$name-$k.log"; then
             echo "  FAILED: see $out/$name-$k.log" >&2
             failed=1
             continue
@@ -54,9 +54,11 @@ for config in "${configs[@]}"; do
 import json, sys
 r = json.load(open(sys.argv[1]))
 p = r["worker_killed_periodically"]
-ok = r["clean"]["completed"] and p["completed"] and p["kills"] >= p["kills_wanted"] and all(f["survived"] for f in r["faults"])
+periodic_ok = "skipped" in p or (p["completed"] and p["kills"] >= p["kills_wanted"])
+ok = r["clean"]["completed"] and periodic_ok and all(f["survived"] for f in r["faults"])
 recovery = ", ".join(f"{f['fault']} {f.get('recovery_s')} s" for f in r["faults"])
-print(f"  completed {ok}: {p['kills']} periodic kills ({p['kills_wanted']} wanted, {p['replacements']} replaced); {recovery}")
+kills = "no periodic kills" if "skipped" in p else f"{p['kills']} periodic kills ({p['kills_wanted']} wanted, {p['replacements']} replaced)"
+print(f"  completed {ok} at {r['iterations']} iterations: {kills}; {recovery}")
 sys.exit(0 if ok else 1)
 PY
         then

@@ -22,6 +22,7 @@ all three from the last checkpoint (replay snapshot included). A killed driver i
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import os
@@ -189,8 +190,8 @@ class RayTrainer:
         learner's relabelling thread): where the workers and learners run."""
         actors = {"sac": self.sac, **({"reward": self.reward} if self.reward is not None else {})}
         handles = [w.handle for w in self.workers] + list(actors.values())
-        short = [node[:8] for node in ray.get([h.node_id.remote() for h in handles])]
-        cores = ray.get([h.cores.remote() for h in handles])
+        short = [None if node is None else node[:8] for node in _answers([h.node_id.remote() for h in handles])]
+        cores = _answers([h.cores.remote() for h in handles])
         here = str(ray.get_runtime_context().get_node_id())[:8]
         return {
             "driver": here,
@@ -200,7 +201,7 @@ class RayTrainer:
             "cores": {
                 "workers": cores[: len(self.workers)],
                 **dict(zip(actors, cores[len(self.workers) :])),
-                "sac_relabel": ray.get(self.sac.relabel_cores.remote()),
+                "sac_relabel": _answers([self.sac.relabel_cores.remote()])[0],
             },
         }
 
@@ -259,10 +260,15 @@ class RayTrainer:
 
     def launch_workers(self) -> None:
         """Send each idle worker a chunk while the budget and the replay's rate limits have room for it (a
-        worker whose process died is pinged until it answers); a roll-out objective's roll-outs go alone."""
+        worker whose process died is pinged until it answers, budget or not); a roll-out objective's roll-outs go
+        alone."""
+        busy = {i for kind, i in self.pending.values() if kind in WORKER_CALLS}
+        for i, worker in enumerate(self.workers):
+            if i not in busy and not worker.answered:
+                self.pending[worker.handle.process.remote()] = (Call.PING, i)
+                busy.add(i)
         if self.schedule.reward_data == "rollouts" and self.in_flight(Call.ROLLOUT):
             return
-        busy = {i for kind, i in self.pending.values() if kind in WORKER_CALLS}
         room = self.schedule.env_step_budget - self.counters.inserted - self.chunk_size * self.in_flight(Call.CHUNK)
         if room <= 0:
             return
@@ -273,9 +279,6 @@ class RayTrainer:
         rt, warmup = self.cfg.runtime, self.cfg.train.warmup_steps
         for i, worker in enumerate(self.workers):
             if i in busy or room <= 0:
-                continue
-            if not worker.answered:
-                self.pending[worker.handle.process.remote()] = (Call.PING, i)
                 continue
             weights = self.policy_ref if worker.sent_version < self.policy_version else None
             random = self.counters.inserted + self.chunk_size * self.in_flight(Call.CHUNK) < warmup
@@ -299,7 +302,11 @@ class RayTrainer:
             count = min(rt.reward_updates_per_call, schedule.reward_updates - self.reward_launched)
             self.pending[self.reward.train.remote(count, self.policy_ref)] = (Call.REWARD, count)
             self.reward_launched += count
-        elif not self.in_flight(Call.ROLLOUT) and ray.get(self.replay.take_turn.remote("reward")):
+        elif (
+            not self.in_flight(Call.ROLLOUT)
+            and self.workers[0].answered  # else launch_workers pings it back (or replaces it) first
+            and ray.get(self.replay.take_turn.remote("reward"))
+        ):
             # Fresh deterministic roll-outs with the latest policy, then one reward step on them.
             num_episodes = self.cfg.irl.num_agent_episodes
             rollouts = self.workers[0].handle.rollout_episodes.remote(num_episodes, self.policy_ref)
@@ -384,7 +391,19 @@ class RayTrainer:
             worker.process = None  # counted: its next process is no new death
             time.sleep(1.0)  # give Ray the moment it needs to bring the process back
         if kind is Call.ROLLOUT:
-            self.rebuild(f"roll-out worker {index} died during the reward update's roll-outs")
+            self.drop_reward_step()
+
+    def drop_reward_step(self) -> None:
+        """The roll-outs of the reward step in flight were lost with their worker: that step fails without running
+        (its argument is the lost roll-outs), so it is dropped, its turn given back and asked for again; the reward
+        learner itself lives on."""
+        for ref, (kind, _) in list(self.pending.items()):
+            if kind is Call.REWARD:
+                del self.pending[ref]
+                with contextlib.suppress(RayActorError):  # taken, so that Ray does not report it unhandled
+                    ray.get(ref)
+                self.reward_launched -= 1
+                self.replay.refund.remote("reward", 1)
 
     def count_worker_death(self) -> None:
         """One more worker death; past the user's hourly limit (if any) the run stops, naming the key."""
@@ -503,6 +522,18 @@ class RayTrainer:
         self.drain()
         progress.close()
         return line
+
+
+def _answers(refs: list[Any]) -> list[Any]:
+    """Each call's answer, None where its actor died or is restarting: the loop's next call to it sees to that
+    (a worker killed while the run starts must not end it)."""
+    answers = []
+    for ref in refs:
+        try:
+            answers.append(ray.get(ref))
+        except RayActorError:
+            answers.append(None)
+    return answers
 
 
 def train_ray(

@@ -422,6 +422,81 @@ def _keeps_dying(monkeypatch: pytest.MonkeyPatch, deaths: Path, times: int) -> N
     monkeypatch.setattr(driver, "_RolloutWorker", Dying)
 
 
+class _WorkerThatDiesIn(_RolloutWorker):
+    """A rollout worker whose process exits in its calls of `method` (det-MEDIRL's roll-outs, or the placement's
+    question when the run starts) until a file counts `times` deaths (a fresh worker in its slot included)."""
+
+    def __init__(self, deaths: str, method: str, times: int, plugins: dict[str, Any], **kwargs: Any) -> None:
+        super().__init__(plugins, **kwargs)
+        self.deaths, self.method, self.times = Path(deaths), method, times
+
+    def _die_in(self, method: str) -> None:
+        died = int(self.deaths.read_text()) if self.deaths.exists() else 0
+        if method == self.method and died < self.times:
+            self.deaths.write_text(str(died + 1))
+            os._exit(1)
+
+    def rollout_episodes(self, num_episodes: int, weights: Any = None) -> Any:
+        self._die_in("rollout_episodes")
+        return super().rollout_episodes(num_episodes, weights)
+
+    def node_id(self) -> str:
+        self._die_in("node_id")
+        return super().node_id()
+
+
+def _dies_in(monkeypatch: pytest.MonkeyPatch, deaths: Path, method: str, times: int) -> None:
+    from ray import cloudpickle
+
+    from distributed_irl.runtime import driver
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+    class Dying(_WorkerThatDiesIn):
+        def __init__(self, plugins: dict[str, Any], **kwargs: Any) -> None:
+            super().__init__(str(deaths), method, times, plugins, **kwargs)
+
+    monkeypatch.setattr(driver, "_RolloutWorker", Dying)
+
+
+def test_a_worker_dying_in_det_medirls_rollouts_costs_only_that_reward_step(
+    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    deaths = tmp_path / "deaths"
+    _dies_in(monkeypatch, deaths, "rollout_episodes", times=3)
+    cfg = tiny_cfg(
+        *SCHEDULE,
+        "train.name=rollouts",
+        "train.algo=det_medirl",
+        "train.iterations=5",
+        "train.det_medirl_env_steps=50",
+        "train.log_every=1",
+        "train.checkpoint_every=2",
+        "runtime.max_worker_restarts=1",
+    )
+    run_dir, last = train_ray(cfg, mode="local", progress=False)
+    assert deaths.read_text() == "3"
+    assert last["iteration"] == 5 and last["reward_updates"] == 5  # the exact budget
+    assert last["sac_updates"] == (5 * 50 - 100) // 1 and last["worker_restarts"] == 3
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    # Ray restarts it once, the next death leaves no restart and a fresh worker takes the slot, which dies once
+    # more; the learners and the replay are never rebuilt.
+    faults = [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")]
+    assert faults == ["worker_restarted"] * 2 + ["worker_replaced", "worker_restarted"]
+
+
+def test_a_worker_dying_while_the_run_starts_does_not_end_it(
+    ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _dies_in(monkeypatch, tmp_path / "deaths", "node_id", times=1)
+    run_dir, last = train_ray(tiny_cfg(*SCHEDULE, "train.name=placed", "train.iterations=300"), "local", progress=False)
+    assert last["iteration"] == 300 and last["env_steps"] == 300 and last["sac_updates"] == 300 - 100
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    placed = next(e for e in events if e["event"] == "actors_placed")
+    assert placed["workers"] == [None]  # it died when asked where it runs
+    assert placed["sac"] is not None
+
+
 def test_a_worker_that_dies_more_often_than_ray_restarts_it_is_replaced_and_the_run_ends_at_its_budget(
     ray_local: object, tiny_cfg: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -113,15 +113,48 @@ def _budget_met(run_dir: Path, cfg: ExperimentConfig) -> bool:
     lines = _lines(run_dir / "metrics.jsonl")
     if not lines:
         return False
-    last = lines[-1]
-    return (
+    last, schedule = lines[-1], make_objective(cfg).schedule()
+    exact = (
         last["iteration"] == cfg.train.iterations
-        and last["env_steps"] == make_objective(cfg).schedule().env_step_budget
+        and last["sac_updates"] == schedule.sac_updates
+        and last["reward_updates"] == schedule.reward_updates
     )
+    # A roll-out objective's env steps also count its roll-outs, which no budget fixes.
+    return exact and (schedule.reward_data == "rollouts" or last["env_steps"] == schedule.env_step_budget)
 
 
 _MIN_KILL_EVERY_S = 2.0
 """Kills closer than this would strike a worker that Ray is still bringing back."""
+
+
+BUDGET_UPDATES = 6000
+"""The bench's default budget in SAC-learner updates: the built-in defaults' 6,000 iterations."""
+
+
+def default_iterations(cfg: ExperimentConfig, updates: int = BUDGET_UPDATES) -> int:
+    """Iterations for about `updates` SAC-learner updates, at most `updates`: an iteration that pays for many
+    updates (det-MEDIRL's, 500) is not run 6,000 times."""
+
+    def sac_updates(iterations: int) -> int:
+        train = dataclasses.replace(cfg.train, iterations=iterations)
+        return make_objective(dataclasses.replace(cfg, train=train)).schedule().sac_updates
+
+    low, high = 1, updates
+    while low < high:  # the fewest iterations that pay for `updates`, or `updates` itself
+        middle = (low + high) // 2
+        low, high = (middle + 1, high) if sac_updates(middle) < updates else (low, middle)
+    return low
+
+
+def applicable_faults(cfg: ExperimentConfig) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The faults this config's training has a target for, and why each other one has none."""
+    objective = make_objective(cfg)
+    skipped = {}
+    if objective.schedule().env_step_budget == 0:
+        skipped["rollout_worker"] = f"{cfg.train.algo} takes no env step: no call ever goes to a rollout worker"
+    if not objective.learns_reward:
+        skipped["reward_learner"] = f"{cfg.train.algo} learns no reward: there is no reward learner"
+    return tuple(f for f in FAULTS if f not in skipped), skipped
 
 
 def periodic_kills(cfg: ExperimentConfig) -> int:
@@ -131,7 +164,9 @@ def periodic_kills(cfg: ExperimentConfig) -> int:
 
 
 def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float = 1800.0) -> dict[str, Any]:
-    """Fault figures of a local-mode training of `cfg` (see the module docstring); run dirs in a temp folder."""
+    """Fault figures of a local-mode training of `cfg` (see the module docstring); run dirs in a temp folder.
+    Faults the training has no target for (a reward learner in SAC, a worker in behaviour cloning) are left out,
+    with the reason, and so is the periodic run where no call goes to a worker."""
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp) / "runs"
         config = Path(tmp) / "config.yaml"
@@ -142,37 +177,42 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
         clean_ok = _finish(_start(config, "clean"), timeout_s) == 0 and _budget_met(runs / "clean", cfg)
         clean_s = time.time() - start
 
+        faults, skipped = applicable_faults(cfg)
+        periodic: dict[str, Any]
+        if "rollout_worker" in skipped:
+            # 2 and 3 without the workers: nothing calls them, so nothing could notice their deaths.
+            periodic = {"skipped": skipped["rollout_worker"]}
+            each = _each_fault_once(config, runs / "each", cfg, timeout_s, faults)
+            errors = {} if clean_ok else {"clean": _last_error(config, "clean")}
+            return _result(cfg, errors, clean_ok, clean_s, periodic, each, skipped)
+
         # 2. A rollout worker killed every `every_s` seconds, or often enough that `target` kills fit in the first
         # third of the unfaulted run's time.
         target = periodic_kills(cfg)
         interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.3 * clean_s / target))
         start = time.time()
-        periodic = _start(config, "periodic")
+        training = _start(config, "periodic")
         kills = 0
         wait = interval
-        while periodic.poll() is None and time.time() - start < timeout_s:
+        while training.poll() is None and time.time() - start < timeout_s:
             try:
-                periodic.wait(timeout=wait)
+                training.wait(timeout=wait)
             except subprocess.TimeoutExpired:
-                killed = _kill_actor(ACTOR_TITLES["rollout_worker"], periodic)
+                killed = _kill_actor(ACTOR_TITLES["rollout_worker"], training)
                 kills += killed
                 # No worker process while Ray brings one back (or the driver replaces it): look again soon.
                 wait = interval if killed else _POLL_S
-        periodic_ok = _finish(periodic, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
+        periodic_ok = _finish(training, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
         periodic_s = time.time() - start
         periodic_events = _lines(runs / "periodic" / "events.jsonl")
 
         # 3. Each fault once.
-        faults = _each_fault_once(config, runs / "each", cfg, timeout_s)
+        each = _each_fault_once(config, runs / "each", cfg, timeout_s, faults)
 
         errors = {
             name: _last_error(config, name) for name, ok in (("clean", clean_ok), ("periodic", periodic_ok)) if not ok
         }
-    return {
-        "iterations": cfg.train.iterations,
-        "errors": errors,
-        "clean": {"completed": clean_ok, "wall_s": round(clean_s, 1)},
-        "worker_killed_periodically": {
+        periodic = {
             "every_s": round(interval, 2),
             "kills": kills,
             "kills_wanted": target,
@@ -184,8 +224,26 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
             "lost_transitions_per_kill": max(
                 (e.get("lost_transitions", 0) for e in periodic_events if e["event"] == "worker_restarted"), default=0
             ),
-        },
-        "faults": faults,
+        }
+    return _result(cfg, errors, clean_ok, clean_s, periodic, each, skipped)
+
+
+def _result(
+    cfg: ExperimentConfig,
+    errors: dict[str, str],
+    clean_ok: bool,
+    clean_s: float,
+    periodic: dict[str, Any],
+    each: list[dict[str, Any]],
+    skipped: dict[str, str],
+) -> dict[str, Any]:
+    return {
+        "iterations": cfg.train.iterations,
+        "errors": errors,
+        "clean": {"completed": clean_ok, "wall_s": round(clean_s, 1)},
+        "worker_killed_periodically": periodic,
+        "faults": each,
+        "faults_not_applicable": skipped,
         "chunk_transitions": cfg.runtime.chunk_steps * cfg.train.num_envs,
     }
 
