@@ -22,7 +22,6 @@ all three from the last checkpoint (replay snapshot included). A killed driver i
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import json
 import os
@@ -260,17 +259,16 @@ class RayTrainer:
 
     def launch_workers(self) -> None:
         """Send each idle worker a chunk while the budget and the replay's rate limits have room for it (a
-        worker whose process died is pinged until it answers, budget or not); a roll-out objective's roll-outs go
-        alone."""
+        worker whose process died is pinged until it answers); a roll-out objective's roll-outs go alone."""
         busy = {i for kind, i in self.pending.values() if kind in WORKER_CALLS}
+        room = self.schedule.env_step_budget - self.counters.inserted - self.chunk_size * self.in_flight(Call.CHUNK)
+        rollouts = self.schedule.reward_data == "rollouts"
         for i, worker in enumerate(self.workers):
-            if i not in busy and not worker.answered:
+            # Needed while chunks are due; det-MEDIRL's first worker also after them, for its roll-outs.
+            if (room > 0 or (rollouts and i == 0)) and i not in busy and not worker.answered:
                 self.pending[worker.handle.process.remote()] = (Call.PING, i)
                 busy.add(i)
-        if self.schedule.reward_data == "rollouts" and self.in_flight(Call.ROLLOUT):
-            return
-        room = self.schedule.env_step_budget - self.counters.inserted - self.chunk_size * self.in_flight(Call.CHUNK)
-        if room <= 0:
+        if (rollouts and self.in_flight(Call.ROLLOUT)) or room <= 0:
             return
         if not self.in_flight(Call.CHUNK):  # no receipt is coming to say when the replay reopens
             self.replay_open = ray.get(self.replay.can_insert.remote())
@@ -370,6 +368,11 @@ class RayTrainer:
         if kind is Call.CHUNK and isinstance(exc, RayTaskError):
             # The worker lives: its write into the replay failed because the replay died.
             self.rebuild(f"replay actor died under a worker's write: {type(exc).__name__}")
+        elif kind is Call.REWARD and self.schedule.reward_data == "rollouts" and isinstance(exc, RayTaskError):
+            # The reward learner lives: its argument, the roll-outs, died with their worker (whose own call says
+            # so). The step never ran: its turn goes back to the replay and it is asked for again.
+            self.reward_launched -= index
+            self.replay.refund.remote("reward", index)
         elif kind in WORKER_CALLS:
             self.on_worker_death(kind, index, exc)
         else:
@@ -390,20 +393,6 @@ class RayTrainer:
             worker.sent_version = -1  # the restarted worker needs the weights again
             worker.process = None  # counted: its next process is no new death
             time.sleep(1.0)  # give Ray the moment it needs to bring the process back
-        if kind is Call.ROLLOUT:
-            self.drop_reward_step()
-
-    def drop_reward_step(self) -> None:
-        """The roll-outs of the reward step in flight were lost with their worker: that step fails without running
-        (its argument is the lost roll-outs), so it is dropped, its turn given back and asked for again; the reward
-        learner itself lives on."""
-        for ref, (kind, _) in list(self.pending.items()):
-            if kind is Call.REWARD:
-                del self.pending[ref]
-                with contextlib.suppress(RayActorError):  # taken, so that Ray does not report it unhandled
-                    ray.get(ref)
-                self.reward_launched -= 1
-                self.replay.refund.remote("reward", 1)
 
     def count_worker_death(self) -> None:
         """One more worker death; past the user's hourly limit (if any) the run stops, naming the key."""
@@ -496,7 +485,13 @@ class RayTrainer:
     def run(self, logger: MetricsLogger) -> dict[str, Any]:
         """Train to the budget: schedule the actors, log every `log_every`, checkpoint every `checkpoint_every`."""
         train = self.cfg.train
-        self.event("actors_placed", **self.placement())
+        placed = self.placement()
+        self.event("actors_placed", **placed)
+        for index, node in enumerate(placed["workers"]):
+            if node is None:  # it died asked where it runs: Ray restarts it, the loop pings it back
+                self.workers[index].answered = False
+                self.count_worker_death()
+                self.event("worker_restarted", worker=index, error="died while the run started", lost_transitions=0)
         progress = self.meter = Progress(train, f"{train.algo} (ray)", self.counters, self.schedule, self.progress)
         self.relaunch_from_counters()  # a resumed run starts from its counters
         line: dict[str, Any] = {}

@@ -483,6 +483,9 @@ def test_a_worker_dying_in_det_medirls_rollouts_costs_only_that_reward_step(
     # more; the learners and the replay are never rebuilt.
     faults = [e["event"] for e in events if e["event"] not in ("checkpoint", "actors_placed")]
     assert faults == ["worker_restarted"] * 2 + ["worker_replaced", "worker_restarted"]
+    # Each lost step's turn went back to the replay: it counted exactly the steps made.
+    state, _ = load_checkpoint(latest_checkpoint(run_dir))
+    assert state["replay"]["samples"]["reward"] == 5
 
 
 def test_a_worker_dying_while_the_run_starts_does_not_end_it(
@@ -495,6 +498,8 @@ def test_a_worker_dying_while_the_run_starts_does_not_end_it(
     placed = next(e for e in events if e["event"] == "actors_placed")
     assert placed["workers"] == [None]  # it died when asked where it runs
     assert placed["sac"] is not None
+    assert last["worker_restarts"] == 1  # a death like any other: counted, and its restart is no second one
+    assert [e["event"] for e in events if e["event"].startswith("worker_")] == ["worker_restarted"]
 
 
 def test_a_worker_that_dies_more_often_than_ray_restarts_it_is_replaced_and_the_run_ends_at_its_budget(
