@@ -35,7 +35,7 @@ from typing import Any, cast
 
 import numpy as np
 import ray
-from ray.exceptions import ActorUnavailableError, RayActorError, RayTaskError
+from ray.exceptions import ActorUnavailableError, ObjectLostError, RayActorError, RayTaskError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 from tqdm import tqdm
 
@@ -319,6 +319,11 @@ class RayTrainer:
             result = ray.get(ref)
         except RayActorError as exc:  # a process died; a RayTaskError (a bug) propagates
             self.on_death(kind, index, exc)
+            return
+        except ObjectLostError as exc:
+            # The call's weights died with the learner that published them (their owner), before that learner's own
+            # call said so: a learner is gone.
+            self.rebuild(f"{kind.value} call's weights lost with their learner: {type(exc).__name__}")
             return
         if kind in WORKER_CALLS:
             self.on_worker_answer(kind, index, result)

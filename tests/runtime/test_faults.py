@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -39,3 +40,26 @@ def test_each_fault_once_is_survived_and_counted(faults: tuple[str, ...], tiny_c
     for fault in set(by_fault) - {"rollout_worker"}:
         assert 0 <= by_fault[fault]["lost_transitions"] < cfg.train.checkpoint_every + chunk, by_fault[fault]
     assert all(r["recovery_s"] < 120 for r in results)
+
+
+def test_det_medirls_reward_learner_killed_between_its_steps_is_survived(tiny_cfg: Any, tmp_path: Path) -> None:
+    """det-MEDIRL's reward learner waits between its steps, so a SAC update asks for its weights after it died,
+    before its own call says so: those weights died with it (their owner), and the learners are rebuilt. The
+    reward net is over Ray's 100 KiB inline limit (53k weights), so its weights live in the object store."""
+    cfg = tiny_cfg(
+        "train.algo=det_medirl",
+        "irl.hidden_sizes=[256, 128]",
+        "train.iterations=4",
+        "train.det_medirl_env_steps=600",  # the SAC updates between two steps, up to 600, ask for its weights
+        "train.warmup_steps=100",
+        "train.log_every=1",
+        "train.checkpoint_every=1",
+        "env.max_steps=60",
+        f"train.runs_dir={tmp_path / 'runs'}",
+    )
+    config = tmp_path / "config.yaml"
+    save_config(cfg, config)
+    results = _each_fault_once(config, tmp_path / "runs" / "each", cfg, timeout_s=300, faults=("reward_learner",))
+    assert results[0]["survived"], results  # and the run ended at its exact budget
+    events = [json.loads(line) for line in (tmp_path / "runs" / "each" / "events.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events].count("learners_restored") == 1
