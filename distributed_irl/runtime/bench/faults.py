@@ -178,65 +178,17 @@ def bench_faults(cfg: ExperimentConfig, every_s: float = 60.0, timeout_s: float 
         clean_s = time.time() - start
 
         faults, skipped = applicable_faults(cfg)
-        periodic: dict[str, Any]
+        # 2. Without workers that anything calls, nothing could notice their deaths.
         if "rollout_worker" in skipped:
-            # 2 and 3 without the workers: nothing calls them, so nothing could notice their deaths.
-            periodic = {"skipped": skipped["rollout_worker"]}
-            each = _each_fault_once(config, runs / "each", cfg, timeout_s, faults)
-            errors = {} if clean_ok else {"clean": _last_error(config, "clean")}
-            return _result(cfg, errors, clean_ok, clean_s, periodic, each, skipped)
-
-        # 2. A rollout worker killed every `every_s` seconds, or often enough that `target` kills fit in the first
-        # third of the unfaulted run's time.
-        target = periodic_kills(cfg)
-        interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.3 * clean_s / target))
-        start = time.time()
-        training = _start(config, "periodic")
-        kills = 0
-        wait = interval
-        while training.poll() is None and time.time() - start < timeout_s:
-            try:
-                training.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                killed = _kill_actor(ACTOR_TITLES["rollout_worker"], training)
-                kills += killed
-                # No worker process while Ray brings one back (or the driver replaces it): look again soon.
-                wait = interval if killed else _POLL_S
-        periodic_ok = _finish(training, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
-        periodic_s = time.time() - start
-        periodic_events = _lines(runs / "periodic" / "events.jsonl")
+            periodic: dict[str, Any] = {"skipped": skipped["rollout_worker"]}
+        else:
+            periodic = _periodic_run(config, runs, cfg, clean_s, every_s, timeout_s)
 
         # 3. Each fault once.
         each = _each_fault_once(config, runs / "each", cfg, timeout_s, faults)
 
-        errors = {
-            name: _last_error(config, name) for name, ok in (("clean", clean_ok), ("periodic", periodic_ok)) if not ok
-        }
-        periodic = {
-            "every_s": round(interval, 2),
-            "kills": kills,
-            "kills_wanted": target,
-            "restart_budget": cfg.runtime.max_worker_restarts,
-            "replacements": sum(e["event"] == "worker_replaced" for e in periodic_events),
-            "completed": periodic_ok,
-            "wall_s": round(periodic_s, 1),
-            "slowdown": round(periodic_s / clean_s - 1.0, 3),
-            "lost_transitions_per_kill": max(
-                (e.get("lost_transitions", 0) for e in periodic_events if e["event"] == "worker_restarted"), default=0
-            ),
-        }
-    return _result(cfg, errors, clean_ok, clean_s, periodic, each, skipped)
-
-
-def _result(
-    cfg: ExperimentConfig,
-    errors: dict[str, str],
-    clean_ok: bool,
-    clean_s: float,
-    periodic: dict[str, Any],
-    each: list[dict[str, Any]],
-    skipped: dict[str, str],
-) -> dict[str, Any]:
+        outcomes = (("clean", clean_ok), ("periodic", periodic.get("completed", True)))
+        errors = {name: _last_error(config, name) for name, ok in outcomes if not ok}
     return {
         "iterations": cfg.train.iterations,
         "errors": errors,
@@ -245,6 +197,43 @@ def _result(
         "faults": each,
         "faults_not_applicable": skipped,
         "chunk_transitions": cfg.runtime.chunk_steps * cfg.train.num_envs,
+    }
+
+
+def _periodic_run(
+    config: Path, runs: Path, cfg: ExperimentConfig, clean_s: float, every_s: float, timeout_s: float
+) -> dict[str, Any]:
+    """A rollout worker killed every `every_s` seconds, or often enough that `periodic_kills(cfg)` kills fit in the
+    first third of the unfaulted run's time."""
+    target = periodic_kills(cfg)
+    interval = max(_MIN_KILL_EVERY_S, min(every_s, 0.3 * clean_s / target))
+    start = time.time()
+    training = _start(config, "periodic")
+    kills = 0
+    wait = interval
+    while training.poll() is None and time.time() - start < timeout_s:
+        try:
+            training.wait(timeout=wait)
+        except subprocess.TimeoutExpired:
+            killed = _kill_actor(ACTOR_TITLES["rollout_worker"], training)
+            kills += killed
+            # No worker process while Ray brings one back (or the driver replaces it): look again soon.
+            wait = interval if killed else _POLL_S
+    completed = _finish(training, 1.0) == 0 and _budget_met(runs / "periodic", cfg)
+    wall_s = time.time() - start
+    events = _lines(runs / "periodic" / "events.jsonl")
+    return {
+        "every_s": round(interval, 2),
+        "kills": kills,
+        "kills_wanted": target,
+        "restart_budget": cfg.runtime.max_worker_restarts,
+        "replacements": sum(e["event"] == "worker_replaced" for e in events),
+        "completed": completed,
+        "wall_s": round(wall_s, 1),
+        "slowdown": round(wall_s / clean_s - 1.0, 3),
+        "lost_transitions_per_kill": max(
+            (e.get("lost_transitions", 0) for e in events if e["event"] == "worker_restarted"), default=0
+        ),
     }
 
 
